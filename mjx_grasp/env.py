@@ -1,0 +1,433 @@
+"""The batched grasp-acquisition environment (SPEC S1, S5, S6).
+
+Natively batched, brax-style: ``reset(rng) -> State`` and ``step(state, action) -> State`` act on all
+``num_envs`` scenes at once; ``State.obs: [B, D]``, ``reward/done: [B]``. Every episode has the same fixed
+length (``episode_steps`` policy steps) and all scenes of a batch start together, so the time counter
+``info["t"]`` is one scalar. That lets the drop test, which runs inside the last ``step``, sit behind a
+``lax.cond`` that really branches (a per-scene predicate under ``vmap`` would turn it into a select that runs
+the drop test on every step). Learners that train K independent policies put them side by side in the batch
+(B = K * M) instead of vmapping the env.
+
+A batch may mix objects: each object has its own MJX model, the batch is split into consecutive equal
+sub-batches (one per object, in the order of ``objects``), and each sub-batch is stepped with its own model
+(a static Python loop over the few objects, not over scenes).
+
+Episode (paper Sec. IV-C): the hand is welded at the origin; reset places the object so that the palm sits at
+the pre-grasp pose relative to it, with the pre-grasp's spread and the fingers open; gravity is off. The
+policy runs for ``episode_steps`` control steps of ``ctrl_dt``; then, inside the same jitted step, the drop
+test pushes the object's centre of mass with ``drop_force`` newtons along the world's "up" for
+``drop_duration`` s and then down for as long, the fingers holding the last action's torques. "Up" is the
+object's canonical +z at reset (the direction that was up when the object stood on the table the pre-grasp was
+planned on). Success: the centre of mass never leaves a ball of ``drop_radius`` around its position before
+the test (the paper's "within a 5 cm diameter").
+
+Observations (all in the palm frame, SI units): 4 joint angles (f1/f2/f3 medial flexion, spread; rad), object
+position relative to the palm site (3, m) and orientation (4, quaternion w, x, y, z), object linear and angular
+velocity (6, m/s, rad/s), and with ``contacts`` the 9 x 3 link forces (N): 17-D or 44-D. With ``pose_noise``
+the observed pose is perturbed each step (noise.py); the reward uses the true pose.
+
+Failure handling: a scene whose physics returns a non-finite state, or joint/object speeds above
+``max_speed``, is rolled back to its last good state, frozen there for the rest of the episode, flagged in
+``metrics["unstable"]``, gets zero reward from then on and fails the drop test. Other scenes are unaffected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import State
+from mujoco import mjx
+
+from mjx_grasp import contacts as contacts_lib
+from mjx_grasp import hand as hand_lib
+from mjx_grasp import noise as noise_lib
+from mjx_grasp import objects as objects_lib
+from mjx_grasp import pregrasps as pregrasps_lib
+from mjx_grasp import reward as reward_lib
+from mjx_grasp import scene as scene_lib
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines an episode. Presets: ``PRESETS``; override fields with ``dataclasses.replace``."""
+
+    num_envs: int = 4096
+    ctrl_dt: float = 0.01              # s, one policy step
+    episode_steps: int = 1000          # T, policy steps before the drop test
+    drop_force: float = 12.0           # N
+    drop_duration: float = 0.5         # s, each direction
+    drop_radius: float = 0.025         # m, max centre-of-mass excursion that still counts as held
+    contacts: bool = True              # 44-D observation with link forces, else 17-D
+    pose_noise: bool = False
+    noise_pos_radius: float = 0.015    # m
+    noise_max_angle: float = 0.3       # rad
+    contact_threshold: float = 0.01    # N, a link "is in contact" above this force
+    max_speed: float = 50.0            # m/s or rad/s, above this a scene counts as exploded
+    split: str = "train"               # pre-grasps that reset() samples from
+    scene: scene_lib.SceneConfig = scene_lib.SceneConfig()
+    reward: reward_lib.RewardConfig = reward_lib.RewardConfig()
+
+    @property
+    def substeps(self) -> int:
+        n = round(self.ctrl_dt / self.scene.timestep)
+        if n < 1 or abs(n * self.scene.timestep - self.ctrl_dt) > 1e-9:
+            raise ValueError(f"ctrl_dt {self.ctrl_dt} is not a multiple of the physics step {self.scene.timestep}")
+        return n
+
+    @property
+    def drop_steps(self) -> int:
+        """Control steps of each drop-test phase (up, then down)."""
+        return max(1, round(self.drop_duration / self.ctrl_dt))
+
+    def validate(self) -> None:
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {self.num_envs}")
+        if self.episode_steps < 1:
+            raise ValueError(f"episode_steps must be >= 1, got {self.episode_steps}")
+        if self.drop_radius <= 0 or self.drop_force < 0:
+            raise ValueError("drop_radius must be > 0 and drop_force >= 0")
+        _ = self.substeps
+
+
+PRESETS: dict[str, EnvConfig] = {
+    # The paper's episode: 1000 steps of 10 ms, then the 1 s drop test.
+    "paper": EnvConfig(),
+    # CPU-sized: 1 s of policy control, the same drop test, a small batch.
+    "short": EnvConfig(num_envs=64, episode_steps=100),
+    # Tests: a few steps, a tiny batch.
+    "tiny": EnvConfig(num_envs=4, episode_steps=8, drop_duration=0.1),
+}
+
+
+def make_config(preset: str = "paper", **overrides) -> EnvConfig:
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}: expected one of {sorted(PRESETS)}")
+    cfg = PRESETS[preset]
+    scene_over = {k[6:]: overrides.pop(k) for k in list(overrides) if k.startswith("scene_")}
+    reward_over = {k[7:]: overrides.pop(k) for k in list(overrides) if k.startswith("reward_")}
+    unknown = set(overrides) - {f.name for f in dataclasses.fields(EnvConfig)}
+    if unknown:
+        raise ValueError(f"unknown environment option(s) {sorted(unknown)}")
+    cfg = dataclasses.replace(
+        cfg,
+        **overrides,
+        scene=dataclasses.replace(cfg.scene, **scene_over),
+        reward=dataclasses.replace(cfg.reward, **reward_over),
+    )
+    cfg.validate()
+    return cfg
+
+
+class _ObjectScene:
+    """Static, host-side pieces of one object's scene: the models and the pre-grasp table as device arrays."""
+
+    def __init__(self, obj: objects_lib.ObjectModel, grasps: pregrasps_lib.PregraspSet, cfg: EnvConfig):
+        self.name = obj.name
+        self.mj_model = scene_lib.build(obj, cfg.scene)
+        self.model = mjx.put_model(self.mj_model)
+        self.idx = scene_lib.index(self.mj_model)
+        self.grasps = grasps
+        pos, quat = grasps.object_pose_in_hand()
+        self.obj_pos = jnp.asarray(pos, jnp.float32)          # [N, 3]
+        self.obj_quat = jnp.asarray(quat, jnp.float32)        # [N, 4]
+        self.spread = jnp.asarray(grasps.spread, jnp.float32)  # [N]
+        self.surface = jnp.asarray(obj.surface_points, jnp.float32)  # [S, 3] object frame
+        self.geom_link = jnp.asarray(self.idx.geom_link)
+        self.template = mjx.make_data(self.model)
+        self.reset_pool = jnp.asarray(grasps.split(cfg.split))
+        if self.reset_pool.size == 0:
+            raise ValueError(f"object {obj.name!r} has no pre-grasps in split {cfg.split!r}")
+
+
+class GraspEnv:
+    """Hand + object scenes stepped as one batch. See the module docstring."""
+
+    def __init__(self, objects: Sequence[objects_lib.ObjectModel], grasps: Sequence[pregrasps_lib.PregraspSet],
+                 cfg: EnvConfig):
+        cfg.validate()
+        if len(objects) != len(grasps) or not objects:
+            raise ValueError("need one pre-grasp set per object, and at least one object")
+        if cfg.num_envs % len(objects):
+            raise ValueError(f"num_envs {cfg.num_envs} must be a multiple of the number of objects ({len(objects)})")
+        self.cfg = cfg
+        self.scenes = tuple(_ObjectScene(o, g, cfg) for o, g in zip(objects, grasps))
+        self.sub_batch = cfg.num_envs // len(objects)
+
+    # -- brax-style interface -------------------------------------------------------------------------------
+    @property
+    def num_envs(self) -> int:
+        return self.cfg.num_envs
+
+    @property
+    def episode_length(self) -> int:
+        return self.cfg.episode_steps
+
+    @property
+    def observation_size(self) -> int:
+        return 17 + (27 if self.cfg.contacts else 0)
+
+    @property
+    def action_size(self) -> int:
+        return 4
+
+    @property
+    def objects(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.scenes)
+
+    def reset(self, rng: jax.Array) -> State:
+        """Start every scene at a pre-grasp drawn uniformly from ``cfg.split`` (per object)."""
+        keys = jax.random.split(rng, len(self.scenes) + 1)
+        ids = tuple(
+            s.reset_pool[jax.random.randint(k, (self.sub_batch,), 0, s.reset_pool.shape[0])]
+            for s, k in zip(self.scenes, keys[1:])
+        )
+        return self.reset_to(keys[0], ids)
+
+    def reset_to(self, rng: jax.Array, pregrasp_ids: Sequence[jax.Array] | jax.Array) -> State:
+        """Start scene i of object o at pre-grasp ``pregrasp_ids[o][i]`` (indices into that object's set).
+
+        For one object, ``pregrasp_ids`` may be a single ``[B]`` array.
+        """
+        if not isinstance(pregrasp_ids, (tuple, list)):
+            pregrasp_ids = (pregrasp_ids,)
+        if len(pregrasp_ids) != len(self.scenes):
+            raise ValueError(f"need one id array per object ({len(self.scenes)})")
+        datas, ups = [], []
+        for s, ids in zip(self.scenes, pregrasp_ids):
+            ids = jnp.asarray(ids)
+            if ids.shape != (self.sub_batch,):
+                raise ValueError(f"pre-grasp ids of {s.name!r} must have shape ({self.sub_batch},), got {ids.shape}")
+            datas.append(jax.vmap(lambda i, s=s: self._initial_data(s, i))(ids))
+            ups.append(jax.vmap(lambda q: _quat_rotate(q, jnp.array([0.0, 0.0, 1.0])))(s.obj_quat[ids]))
+        datas = tuple(datas)
+        info = {
+            "t": jnp.zeros((), jnp.int32),
+            "rng": rng,
+            "pregrasp": jnp.concatenate([jnp.asarray(i, jnp.int32) for i in pregrasp_ids]),
+            "up": jnp.concatenate(ups),
+            "unstable": jnp.zeros(self.num_envs, bool),
+            "last_action": jnp.zeros((self.num_envs, 4)),
+        }
+        q = self._quantities(datas)
+        info["link_forces"] = q["link_forces"]
+        info["grasp"] = q["grasp"]
+        rng, k_obs = jax.random.split(rng)
+        info["rng"] = rng
+        obs = self._observe(q, k_obs)
+        zeros = jnp.zeros(self.num_envs)
+        metrics = {k: zeros for k in self.metric_names()}
+        return State(pipeline_state=datas, obs=obs, reward=zeros, done=jnp.zeros(self.num_envs), metrics=metrics,
+                     info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One control step of every scene; the last one of the episode also runs the drop test."""
+        cfg = self.cfg
+        a = jnp.clip(jnp.nan_to_num(action), -1.0, 1.0)
+        t = state.info["t"] + 1
+        last = t >= cfg.episode_steps
+        # Control steps to simulate: the policy's, plus on the last step both drop-test phases. One loop
+        # with a scalar trip count keeps a single copy of the physics in the compiled program.
+        n_ctrl = jnp.where(last, 1 + 2 * cfg.drop_steps, 1)
+        results = [
+            self._advance(s, d, a_s, u_s, up_s, n_ctrl)
+            for s, d, a_s, u_s, up_s in zip(self.scenes, state.pipeline_state, self._split(a),
+                                            self._split(state.info["unstable"]), self._split(state.info["up"]))
+        ]
+        datas = tuple(r[0] for r in results)
+        unstable, worst, q = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[r[1:] for r in results])
+        drop_success = last & (worst <= cfg.drop_radius) & ~unstable
+
+        rng, k_obs = jax.random.split(state.info["rng"])
+        obs = self._observe(q, k_obs)
+        terms = reward_lib.terms(state.info["grasp"], q["grasp"], a, q["obj_vel"], drop_success)
+        reward, parts = reward_lib.weighted(cfg.reward, terms)
+        reward = jnp.where(unstable, 0.0, reward)
+        metrics = {
+            **parts,
+            "success": drop_success.astype(jnp.float32),
+            "drop_displacement": jnp.where(last, worst, 0.0),
+            "unstable": unstable.astype(jnp.float32),
+            "n_contact": q["grasp"].n_contact.astype(jnp.float32),
+            "tip_distance": q["grasp"].tip_distance,
+        }
+        info = {
+            **state.info,
+            "t": t,
+            "rng": rng,
+            "unstable": unstable,
+            "last_action": a,
+            "link_forces": q["link_forces"],
+            "grasp": q["grasp"],
+        }
+        done = jnp.full(self.num_envs, last, dtype=jnp.float32)
+        return state.replace(pipeline_state=datas, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
+
+    def _advance(self, s: _ObjectScene, d: mjx.Data, ctrl: jax.Array, unstable: jax.Array, up: jax.Array,
+                 n_ctrl: jax.Array):
+        """Simulate ``n_ctrl`` control steps of one object's sub-batch holding ``ctrl [b, 4]``.
+
+        Control step 0 is the policy's (no external force); steps 1..D push the object up, D+1..2D down
+        (``drop_force`` N along ``up [b, 3]``). A scene that explodes is rolled back and frozen.
+        Returns ``(data, unstable [b], worst [b] m: max COM excursion during the drop test, quantities after
+        step 0)``.
+        """
+        cfg = self.cfg
+        q0 = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(lambda x: self._scene_quantities(s, x), d))
+
+        def body(i, carry):
+            d, bad, worst, q = carry
+            sign = jnp.where(i <= cfg.drop_steps, 1.0, -1.0)
+            force = jnp.where(i == 0, 0.0, sign * cfg.drop_force) * up
+            d1 = self._physics(s, d, ctrl, force, cfg.substeps)
+            bad = bad | self._exploded(d1)
+            d = _select(bad, d, d1)
+            q = jax.lax.cond(i == 0, lambda: self._scene_quantities(s, d), lambda: q)
+            dist = jnp.linalg.norm(self._object_pos(s, d) - q["obj_pos"], axis=-1)
+            worst = jnp.where(i > 0, jnp.maximum(worst, dist), worst)
+            return d, bad, worst, q
+
+        carry = (d, unstable, jnp.zeros(self.sub_batch), q0)
+        d, bad, worst, q = jax.lax.fori_loop(0, n_ctrl, body, carry)
+        return d, bad, worst, q
+
+    @staticmethod
+    def metric_names() -> tuple[str, ...]:
+        return tuple(f"reward/{k}" for k in reward_lib.TERMS) + (
+            "success", "drop_displacement", "unstable", "n_contact", "tip_distance")
+
+    # -- internals --------------------------------------------------------------------------------------------
+    def _split(self, x: jax.Array) -> list[jax.Array]:
+        n = self.sub_batch
+        return [x[i * n:(i + 1) * n] for i in range(len(self.scenes))]
+
+    def _initial_data(self, s: _ObjectScene, i: jax.Array) -> mjx.Data:
+        qpos = s.template.qpos
+        qpos = qpos.at[s.idx.spread_qpos].set(s.spread[i])
+        qpos = qpos.at[s.idx.object_qpos:s.idx.object_qpos + 3].set(s.obj_pos[i])
+        qpos = qpos.at[s.idx.object_qpos + 3:s.idx.object_qpos + 7].set(s.obj_quat[i])
+        d = s.template.replace(qpos=qpos, qvel=jnp.zeros_like(s.template.qvel))
+        return mjx.forward(s.model, d)
+
+    def _physics(self, s: _ObjectScene, d: mjx.Data, ctrl: jax.Array, force: jax.Array, n: int) -> mjx.Data:
+        """``n`` physics steps of a sub-batch with ``ctrl [b, 4]`` and a force ``[b, 3]`` N on the object's COM."""
+        xfrc = jnp.zeros_like(d.xfrc_applied).at[:, s.idx.object_body, :3].set(force)
+        d = d.replace(ctrl=ctrl, xfrc_applied=xfrc)
+        step = jax.vmap(mjx.step, in_axes=(None, 0))
+        return jax.lax.fori_loop(0, n, lambda _, x: step(s.model, x), d)
+
+    def _exploded(self, d: mjx.Data) -> jax.Array:
+        finite = jnp.all(jnp.isfinite(d.qpos), axis=-1) & jnp.all(jnp.isfinite(d.qvel), axis=-1)
+        fast = jnp.any(jnp.abs(d.qvel) > self.cfg.max_speed, axis=-1)
+        return ~finite | fast
+
+    def _object_pos(self, s: _ObjectScene, d: mjx.Data) -> jax.Array:
+        return d.qpos[:, s.idx.object_qpos:s.idx.object_qpos + 3]
+
+    def _quantities(self, datas: tuple[mjx.Data, ...]) -> dict:
+        """Observation and reward ingredients of every scene, concatenated over objects."""
+        parts = [self._scene_quantities(s, d) for s, d in zip(self.scenes, datas)]
+        return jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
+
+    def _scene_quantities(self, s: _ObjectScene, d: mjx.Data) -> dict:
+        """Observation and reward ingredients of one object's sub-batch (world = hand frame, SI units)."""
+        palm_pos = d.site_xpos[:, s.idx.palm_site]                 # [b, 3]
+        palm_rot = d.site_xmat[:, s.idx.palm_site].reshape(-1, 3, 3)
+        obj_pos = self._object_pos(s, d)
+        obj_quat = d.qpos[:, s.idx.object_qpos + 3:s.idx.object_qpos + 7]
+        obj_rot = d.xmat[:, s.idx.object_body].reshape(-1, 3, 3)
+        v_lin = d.qvel[:, s.idx.object_qvel:s.idx.object_qvel + 3]           # world frame
+        w_body = d.qvel[:, s.idx.object_qvel + 3:s.idx.object_qvel + 6]      # object frame
+        w_world = jnp.einsum("bij,bj->bi", obj_rot, w_body)
+        forces = jax.vmap(contacts_lib.link_forces, in_axes=(None, 0, None, 0))(
+            s.model, d, s.geom_link, palm_rot)                                 # [b, 9, 3]
+        surface = obj_pos[:, None, :] + jnp.einsum("bij,sj->bsi", obj_rot, s.surface)  # [b, S, 3]
+        tips = d.site_xpos[:, s.idx.tip_sites]                                  # [b, 3, 3]
+        tip_dist = jnp.min(jnp.linalg.norm(tips[:, :, None] - surface[:, None], axis=-1), axis=-1)
+        to_palm = lambda v: jnp.einsum("bji,bj->bi", palm_rot, v)              # R^T v
+        palm_quat = jax.vmap(_mat_to_quat)(palm_rot)
+        return {
+            "joints": d.qpos[:, s.idx.actuated_qpos],
+            "obj_pos": obj_pos,
+            "obj_pos_palm": to_palm(obj_pos - palm_pos),
+            "obj_quat_palm": noise_lib.quat_mul(_quat_conj(palm_quat), obj_quat),
+            "obj_vel": v_lin,
+            "twist_palm": jnp.concatenate([to_palm(v_lin), to_palm(w_world)], axis=-1),
+            "link_forces": forces,
+            "grasp": reward_lib.GraspQuantities(
+                n_contact=contacts_lib.links_in_contact(forces, self.cfg.contact_threshold),
+                hand_distance=jnp.linalg.norm(obj_pos - palm_pos, axis=-1),
+                tip_distance=jnp.mean(tip_dist, axis=-1),
+            ),
+        }
+
+    def _observe(self, q: dict, rng: jax.Array) -> jax.Array:
+        cfg = self.cfg
+        pos, quat = q["obj_pos_palm"], q["obj_quat_palm"]
+        if cfg.pose_noise:
+            pos, quat = noise_lib.noisy_pose(rng, pos, quat, cfg.noise_pos_radius, cfg.noise_max_angle)
+        # A quaternion and its negative are one rotation: fix the sign so the observation is continuous.
+        quat = quat * jnp.where(quat[:, :1] < 0, -1.0, 1.0)
+        parts = [q["joints"], pos, quat, q["twist_palm"]]
+        if cfg.contacts:
+            parts.append(q["link_forces"].reshape(self.num_envs, 27))
+        obs = jnp.concatenate(parts, axis=-1)
+        return jnp.where(jnp.isfinite(obs), obs, 0.0)
+
+
+def _select(mask: jax.Array, old, new):
+    """Per-scene ``where(mask, old, new)`` over a batched pytree."""
+    def sel(o, n):
+        m = mask.reshape(mask.shape + (1,) * (n.ndim - 1))
+        return jnp.where(m, o, n)
+    return jax.tree.map(sel, old, new)
+
+
+def _quat_conj(q: jax.Array) -> jax.Array:
+    return q * jnp.array([1.0, -1.0, -1.0, -1.0])
+
+
+def _quat_rotate(q: jax.Array, v: jax.Array) -> jax.Array:
+    """Rotate ``v [3]`` by unit quaternion ``q [4]``."""
+    w, u = q[0], q[1:]
+    return v + 2.0 * jnp.cross(u, jnp.cross(u, v) + w * v)
+
+
+def _mat_to_quat(r: jax.Array) -> jax.Array:
+    """Quaternion of a rotation matrix ``[3, 3]`` (branch-free; sign of w not fixed)."""
+    w = jnp.sqrt(jnp.maximum(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+    x = jnp.sqrt(jnp.maximum(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2
+    y = jnp.sqrt(jnp.maximum(0.0, 1.0 - r[0, 0] + r[1, 1] - r[2, 2])) / 2
+    z = jnp.sqrt(jnp.maximum(0.0, 1.0 - r[0, 0] - r[1, 1] + r[2, 2])) / 2
+    x = jnp.copysign(x, r[2, 1] - r[1, 2])
+    y = jnp.copysign(y, r[0, 2] - r[2, 0])
+    z = jnp.copysign(z, r[1, 0] - r[0, 1])
+    return jnp.stack([w, x, y, z])
+
+
+def make_env(objects: Sequence[str] | str = ("drill",), contacts: bool = True, pose_noise: bool = False,
+             preset: str = "paper", pregrasps: Sequence[pregrasps_lib.PregraspSet] | None = None,
+             **overrides) -> GraspEnv:
+    """Build the batched grasp environment (SPEC S10).
+
+    ``objects``: names from ``mjx_grasp.OBJECTS`` (or one name). ``pregrasps``: one set per object; by default
+    the stored database (``pregrasps.load``). ``overrides``: any ``EnvConfig`` field, ``scene_<field>`` for
+    ``SceneConfig`` and ``reward_<field>`` for ``RewardConfig``.
+    """
+    if isinstance(objects, str):
+        objects = (objects,)
+    objects = tuple(objects)
+    for name in objects:
+        if name not in objects_lib.OBJECTS:
+            raise ValueError(f"unknown object {name!r}: expected one of {objects_lib.OBJECTS}")
+    if len(set(objects)) != len(objects):
+        raise ValueError(f"objects listed twice: {objects}")
+    cfg = make_config(preset, contacts=contacts, pose_noise=pose_noise, **overrides)
+    models = [objects_lib.load(n) for n in objects]
+    if pregrasps is None:
+        pregrasps = [pregrasps_lib.load(n) for n in objects]
+    return GraspEnv(models, list(pregrasps), cfg)

@@ -1,0 +1,128 @@
+"""One MuJoCo model holding the BarrettHand and one object, and its MJX counterpart.
+
+Settings follow the MJX performance notes (and are pinned by tests/test_scene.py and benchmarks/):
+- gravity off (the paper disables it for the whole episode);
+- explicit ``<pair>`` contacts only, between the 10 hand geoms and each collision piece of the object:
+  every geom has contype = conaffinity = 0, so MJX never tests hand-hand or piece-piece pairs, and the contact
+  buffer is capped at exactly the pairs' maximum contact counts;
+- Newton solver with few iterations (``solver_iterations``, ``ls_iterations``): a grasp converges in a handful
+  of Newton steps because only O(10) contacts are active; fewer iterations is the first speed lever (SPEC S9),
+  and the drop-test tests pin that grasps still behave;
+- pyramidal friction cones, condim 3 (MJX's fast path; torsional friction is not needed for a drop test);
+- ``eulerdamp`` off: joint damping is small against the armature (b dt / I = 0.1), so explicit damping is
+  stable, and the implicit damping solve is an extra factorisation per step in MJX;
+- physics step 2 ms, 5 substeps per 10 ms control step (measured stable at full torque, see tests).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from mjx_grasp import hand as hand_lib
+from mjx_grasp import objects as objects_lib
+
+OBJECT_BODY = "object"
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneConfig:
+    """Physics settings of the scene (SI units)."""
+
+    timestep: float = 0.002            # s, physics step
+    solver_iterations: int = 4
+    ls_iterations: int = 8
+    solver: str = "Newton"             # "Newton" | "CG"
+    integrator: str = "Euler"          # MJX: Euler | RK4 | implicitfast
+    cone: str = "pyramidal"
+    eulerdamp: bool = False
+    margin: float = 0.0                # m, contact margin of every pair
+    torsional_friction: float = 0.005  # condim 3 ignores these two; kept for a condim 4/6 variant
+    rolling_friction: float = 0.0001
+
+
+def scene_xml(obj: "objects_lib.ObjectModel", cfg: SceneConfig = SceneConfig(),
+              hand: hand_lib.HandSpec = hand_lib.DEFAULT_HAND) -> str:
+    """MJCF of hand + object. The object's free joint starts at the origin; reset places it."""
+    h = hand_lib.mjcf(hand)
+    asset_xml, body_xml = objects_lib.mjcf(obj, body_name=OBJECT_BODY)
+    mu = obj.friction
+    pairs = "\n".join(
+        f'<pair geom1="{OBJECT_BODY}_{p.name}" geom2="{g}" condim="3" margin="{cfg.margin:.6g}" '
+        f'friction="{mu:.6g} {mu:.6g} {cfg.torsional_friction:.6g} {cfg.rolling_friction:.6g} {cfg.rolling_friction:.6g}"/>'
+        for p in obj.pieces
+        for g in hand_lib.HAND_GEOMS
+    )
+    flag = '<flag eulerdamp="disable"/>' if not cfg.eulerdamp else ""
+    return f"""<mujoco model="barrett_{obj.name}">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{cfg.timestep:.6g}" gravity="0 0 0" iterations="{cfg.solver_iterations}"
+          ls_iterations="{cfg.ls_iterations}" solver="{cfg.solver}" integrator="{cfg.integrator}" cone="{cfg.cone}">
+    {flag}
+  </option>
+  <default>{h.default}</default>
+  <asset>{asset_xml}</asset>
+  <worldbody>{h.body}
+    {body_xml}
+  </worldbody>
+  <contact>
+{pairs}
+  </contact>
+  <equality>
+{h.equality}
+  </equality>
+  <actuator>
+{h.actuator}
+  </actuator>
+</mujoco>
+"""
+
+
+def build(obj: "objects_lib.ObjectModel | str", cfg: SceneConfig = SceneConfig(),
+          hand: hand_lib.HandSpec = hand_lib.DEFAULT_HAND) -> mujoco.MjModel:
+    """Compile hand + object into a MuJoCo model. ``obj`` is an ObjectModel or a built-in object's name."""
+    if isinstance(obj, str):
+        obj = objects_lib.load(obj)
+    return mujoco.MjModel.from_xml_string(scene_xml(obj, cfg, hand))
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneIndex:
+    """Static ids into a compiled scene (numpy, host side)."""
+
+    object_body: int
+    object_qpos: int                   # address of the free joint's 7 qpos (pos, quat wxyz)
+    object_qvel: int                   # address of its 6 qvel (linear world, angular body frame)
+    palm_site: int
+    tip_sites: np.ndarray              # [3]
+    actuated_qpos: np.ndarray          # [4] qpos addresses of f1/f2/f3 medial + f1 spread
+    spread_qpos: np.ndarray            # [2] qpos addresses of f1/f2 spread
+    geom_link: np.ndarray              # [ngeom] sensing-link index 0..8 of each geom, -1 for others
+    hand_qpos: np.ndarray              # [8] qpos addresses of all hand joints
+
+
+def index(m: mujoco.MjModel) -> SceneIndex:
+    def jid(name: str) -> int:
+        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if i < 0:
+            raise ValueError(f"joint {name!r} missing from the scene")
+        return int(m.jnt_qposadr[i])
+
+    obj_joint = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{OBJECT_BODY}_free")
+    geom_link = -np.ones(m.ngeom, np.int32)
+    for k, name in enumerate(hand_lib.SENSING_LINKS):
+        geom_link[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)] = k
+    hand_joints = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt) if j != obj_joint]
+    return SceneIndex(
+        object_body=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY),
+        object_qpos=int(m.jnt_qposadr[obj_joint]),
+        object_qvel=int(m.jnt_dofadr[obj_joint]),
+        palm_site=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, hand_lib.PALM_SITE),
+        tip_sites=np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, s) for s in hand_lib.FINGERTIP_SITES]),
+        actuated_qpos=np.array([jid(j) for j in hand_lib.ACTUATED_JOINTS]),
+        spread_qpos=np.array([jid("f1_spread"), jid("f2_spread")]),
+        geom_link=geom_link,
+        hand_qpos=np.array([jid(j) for j in hand_joints]),
+    )

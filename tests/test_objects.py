@@ -1,0 +1,284 @@
+"""Tests of mjx_grasp.objects: the five generated objects, their assets, MJCF and the user-mesh path."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import ConvexHull
+
+from mjx_grasp import objects as O
+
+# The masses the module states (its docstring); build() must hit them within 2 %.
+STATED_MASS = {"donut": 0.100, "bottle": 0.500, "hammer": 0.600, "drill": 1.300, "tape": 0.150}
+UNIFORM = ("donut", "bottle", "tape")        # one density: the visual mesh's centroid is the COM
+COMPOSITE = ("hammer", "drill")              # several densities: checked by independent grid integration
+
+
+@pytest.fixture(scope="module")
+def built() -> dict[str, O.ObjectModel]:
+    return {n: O.build(n) for n in O.OBJECTS}
+
+
+def _wrap(asset: str, body: str) -> str:
+    return (f'<mujoco><option gravity="0 0 0"/><asset>{asset}</asset>'
+            f"<worldbody>{body}</worldbody></mujoco>")
+
+
+def test_objects_tuple():
+    assert O.OBJECTS == ("donut", "bottle", "hammer", "drill", "tape")
+
+
+@pytest.mark.parametrize("name", O.OBJECTS)
+def test_build_deterministic(name, built):
+    assert O.models_allclose(built[name], O.build(name), atol=0.0, rtol=0.0)
+
+
+@pytest.mark.parametrize("name", O.OBJECTS)
+def test_committed_assets_match_build(name, built):
+    # A stale asset file (generator changed, assets not regenerated) fails here.
+    assert O.models_allclose(O.load(name), built[name]), (
+        f"assets/objects/{name} is stale: run `{O.GENERATE_CMD}`")
+
+
+def test_assets_small():
+    size = sum(f.stat().st_size for f in O.DEFAULT_ASSET_DIR.rglob("*") if f.is_file())
+    assert size < 2_000_000
+
+
+@pytest.mark.parametrize("name", O.OBJECTS)
+def test_mass_and_inertia(name, built):
+    m = built[name]
+    assert abs(m.mass - STATED_MASS[name]) <= 0.02 * STATED_MASS[name]
+    inertia = m.inertia
+    assert inertia.shape == (3, 3)
+    np.testing.assert_allclose(inertia, inertia.T, atol=1e-15)
+    ev = np.linalg.eigvalsh(inertia)
+    assert np.all(ev > 0)
+    a, b, c = ev
+    assert a + b >= c * (1 - 1e-9)  # triangle inequality of the principal moments (a <= b <= c)
+    if name in UNIFORM:
+        np.testing.assert_allclose(m.visual.center_mass, 0.0, atol=2e-3)
+
+
+def _grid_mass_properties(parts: tuple[O.MassPart, ...], h: float = 0.002):
+    """Mass, COM and inertia by sampling cells of h metres; the first part that contains a point owns it."""
+    lo = np.min([p.mesh.bounds[0] for p in parts], axis=0)
+    hi = np.max([p.mesh.bounds[1] for p in parts], axis=0)
+    axes = [np.arange(lo[i] + h / 2, hi[i], h) for i in range(3)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    # one random point in each cell (jittered grid): no aliasing with faces parallel to the grid
+    pts += np.random.default_rng(0).uniform(-h / 2, h / 2, size=pts.shape)
+    # coplanar hull facets repeat a plane: drop duplicates to keep the containment test cheap
+    eqs = [np.unique(np.round(ConvexHull(p.mesh.vertices).equations, 12), axis=0) for p in parts]
+    rho = np.zeros(len(pts))
+    for s in range(0, len(pts), 20000):
+        chunk = pts[s:s + 20000]
+        r = np.zeros(len(chunk))
+        for p, eq in reversed(list(zip(parts, eqs))):  # reversed: earlier parts overwrite later ones
+            inside = (chunk @ eq[:, :3].T + eq[:, 3]).max(axis=1) <= 0
+            r[inside] = p.density
+        rho[s:s + 20000] = r
+    dm = rho * h**3
+    mass = dm.sum()
+    com = (dm[:, None] * pts).sum(0) / mass
+    d = pts - com
+    inertia = np.eye(3) * (dm * (d * d).sum(1)).sum() - np.einsum("n,ni,nj->ij", dm, d, d)
+    return mass, com, inertia
+
+
+@pytest.mark.parametrize("name", COMPOSITE)
+def test_composite_mass_model_by_grid(name, built):
+    m = built[name]
+    mass, com, inertia = _grid_mass_properties(O.mass_parts(name))
+    assert abs(mass - m.mass) <= 0.02 * m.mass
+    np.testing.assert_allclose(com, 0.0, atol=2e-3)  # the body origin is the COM
+    np.testing.assert_allclose(inertia, m.inertia, atol=0.03 * np.abs(m.inertia).max())
+
+
+def _distance_to_piece(p: O.Piece, x: np.ndarray) -> np.ndarray:
+    """Distance (outside, >= 0 lower bound for meshes) from points x [N,3] to one piece."""
+    if p.kind == "mesh":
+        eq = ConvexHull(p.vertices).equations
+        return np.maximum((x @ eq[:, :3].T + eq[:, 3]).max(axis=1), 0.0)
+    R = O._quat_to_mat(p.quat)
+    local = (x - p.pos) @ R  # into the piece frame
+    if p.kind == "capsule":
+        r, hl = p.size
+        closest = np.stack([np.zeros(len(x)), np.zeros(len(x)), np.clip(local[:, 2], -hl, hl)], axis=1)
+        return np.maximum(np.linalg.norm(local - closest, axis=1) - r, 0.0)
+    if p.kind == "box":
+        q = np.abs(local) - p.size
+        return np.linalg.norm(np.maximum(q, 0.0), axis=1)
+    if p.kind == "sphere":
+        return np.maximum(np.linalg.norm(local, axis=1) - p.size[0], 0.0)
+    raise AssertionError(p.kind)
+
+
+@pytest.mark.parametrize("name", O.OBJECTS)
+def test_pieces(name, built):
+    m = built[name]
+    assert 1 <= len(m.pieces) <= 12
+    assert len({p.name for p in m.pieces}) == len(m.pieces)
+    for p in m.pieces:
+        assert p.kind in ("mesh", "capsule", "box", "sphere")
+        assert p.pos.shape == (3,) and p.quat.shape == (4,)
+        np.testing.assert_allclose(np.linalg.norm(p.quat), 1.0, atol=1e-12)
+        if p.kind == "mesh":
+            assert p.vertices is not None and p.vertices.shape[1] == 3
+            assert 4 <= len(p.vertices) <= 64
+            assert len(ConvexHull(p.vertices).vertices) == len(p.vertices)  # convex: every vertex extreme
+            np.testing.assert_array_equal(p.pos, 0.0)
+        else:
+            assert p.vertices is None
+            assert p.size.shape == {"capsule": (2,), "box": (3,), "sphere": (1,)}[p.kind]
+            assert np.all(p.size > 0)
+    # The collision pieces cover the visual surface (within 3 mm) and the radius bounds everything.
+    pts = m.visual.sample(2000, seed=1)
+    dist = np.min([_distance_to_piece(p, pts) for p in m.pieces], axis=0)
+    assert dist.max() < 3e-3, f"visual surface {dist.max() * 1e3:.1f} mm away from the collision pieces"
+    vis_r = np.linalg.norm(m.visual.vertices, axis=1).max()
+    assert vis_r <= m.radius < vis_r + 3e-3
+    assert m.surface_points.shape == (64, 3)
+    assert np.linalg.norm(m.surface_points, axis=1).max() <= m.radius
+    assert len(m.visual.faces) <= 2000 and m.visual.is_watertight
+    assert 0 < m.friction <= 1.5
+
+
+@pytest.mark.parametrize("name", O.OBJECTS)
+def test_mujoco_and_mjx_load(name, built):
+    from mujoco import mjx  # prints "Failed to import warp": harmless
+
+    m = built[name]
+    asset, body = O.mjcf(m, body_name="obj")
+    model = mujoco.MjModel.from_xml_string(_wrap(asset, body))
+    bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "obj")
+    assert model.nbody == 2 and model.njnt == 1 and model.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE
+    assert mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "obj_free") >= 0
+    np.testing.assert_allclose(model.body_mass[bid], m.mass, rtol=1e-12)
+    np.testing.assert_allclose(model.body_ipos[bid], 0.0, atol=1e-12)
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, model.body_iquat[bid])
+    rot = rot.reshape(3, 3)
+    np.testing.assert_allclose(rot @ np.diag(model.body_inertia[bid]) @ rot.T, m.inertia,
+                               atol=1e-9 * np.abs(m.inertia).max())
+    allowed = {int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_BOX),
+               int(mujoco.mjtGeom.mjGEOM_SPHERE), int(mujoco.mjtGeom.mjGEOM_MESH)}
+    for p in m.pieces:
+        gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"obj_{p.name}")
+        assert gid >= 0
+        assert int(model.geom_type[gid]) in allowed
+        assert model.geom_contype[gid] == 0 and model.geom_conaffinity[gid] == 0 and model.geom_group[gid] == 3
+        np.testing.assert_allclose(model.geom_friction[gid, 0], m.friction)
+    vid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "obj_visual")
+    assert model.geom_group[vid] == 1 and model.geom_contype[vid] == 0 and model.geom_conaffinity[vid] == 0
+    assert model.ngeom == len(m.pieces) + 1
+    mjx.put_model(model)
+
+
+def test_unknown_name():
+    for fn in (O.build, O.load):
+        with pytest.raises(ValueError) as e:
+            fn("teapot")
+        assert all(n in str(e.value) for n in O.OBJECTS)
+
+
+def test_load_missing(tmp_path):
+    with pytest.raises(FileNotFoundError, match="python -m mjx_grasp.objects"):
+        O.load("donut", tmp_path)
+
+
+def test_load_round_trip_and_corruption(tmp_path, built):
+    paths = O.write_assets(tmp_path, ["tape"])
+    assert {p.name for p in paths} == {"object.json", "arrays.npz"}
+    assert O.models_allclose(O.load("tape", tmp_path), built["tape"], atol=0.0, rtol=0.0)
+    jp, npz = tmp_path / "tape" / "object.json", tmp_path / "tape" / "arrays.npz"
+
+    meta = json.loads(jp.read_text())
+    meta["format_version"] = O.FORMAT_VERSION + 1
+    jp.write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="format version"):
+        O.load("tape", tmp_path)
+
+    jp.write_text("{not json")
+    with pytest.raises(ValueError, match="corrupted"):
+        O.load("tape", tmp_path)
+
+    O.write_assets(tmp_path, ["tape"])
+    npz.write_bytes(npz.read_bytes()[:100])
+    with pytest.raises(ValueError, match="corrupted"):
+        O.load("tape", tmp_path)
+
+
+def _export(mesh: trimesh.Trimesh, path: Path) -> Path:
+    mesh.export(str(path))
+    return path
+
+
+def test_from_mesh_rejects_open_mesh(tmp_path):
+    box = trimesh.creation.box((0.05, 0.05, 0.05))
+    # Two adjacent sides removed: a 6-edge hole, too large for fill_holes.
+    sides = [i for i, n in enumerate(box.face_normals) if n[0] > 0.9 or n[2] > 0.9]
+    keep = np.setdiff1d(np.arange(len(box.faces)), sides)
+    open_box = trimesh.Trimesh(box.vertices, box.faces[keep], process=False)
+    path = _export(open_box, tmp_path / "open.stl")
+    with pytest.raises(ValueError, match="not watertight.*fill_holes"):
+        O.from_mesh(path, mass=0.1)
+
+
+def test_from_mesh_rejects_garbage(tmp_path):
+    rng = np.random.default_rng(0)
+    for suffix in (".stl", ".obj", ".ply"):
+        path = tmp_path / f"garbage{suffix}"
+        path.write_bytes(rng.bytes(3000))
+        with pytest.raises(ValueError):
+            O.from_mesh(path, mass=0.1)
+    empty = tmp_path / "empty.obj"
+    empty.write_text("")
+    with pytest.raises(ValueError, match="no triangle mesh"):
+        O.from_mesh(empty, mass=0.1)
+
+
+def test_from_mesh_annulus(tmp_path):
+    pytest.importorskip("coacd")
+    ring = trimesh.creation.annulus(r_min=0.02, r_max=0.04, height=0.03, sections=32)
+    ring.apply_translation([0.1, -0.05, 0.2])  # off-centre: from_mesh must recentre to the COM
+    path = _export(ring, tmp_path / "ring.stl")
+    m = O.from_mesh(path, mass=0.2, max_pieces=8, max_hull_vertices=32)
+    assert m.name == "ring" and m.mass == pytest.approx(0.2)
+    assert 2 <= len(m.pieces) <= 8  # a ring is not convex
+    for p in m.pieces:
+        assert p.kind == "mesh" and 4 <= len(p.vertices) <= 32
+        assert len(ConvexHull(p.vertices).vertices) == len(p.vertices)
+    np.testing.assert_allclose(m.visual.center_mass, 0.0, atol=1e-6)
+    assert np.all(np.linalg.eigvalsh(m.inertia) > 0)
+    model = mujoco.MjModel.from_xml_string(_wrap(*O.mjcf(m)))
+    np.testing.assert_allclose(model.body_mass[1], 0.2)
+
+
+def test_from_mesh_fills_small_hole(tmp_path):
+    pytest.importorskip("coacd")
+    box = trimesh.creation.box((0.04, 0.06, 0.08))
+    top = [i for i, n in enumerate(box.face_normals) if n[2] > 0.9]  # one quad side: fill_holes closes it
+    keep = np.setdiff1d(np.arange(len(box.faces)), top)
+    path = _export(trimesh.Trimesh(box.vertices, box.faces[keep], process=False), tmp_path / "holey.stl")
+    m = O.from_mesh(path, mass=0.3)
+    assert m.visual.is_watertight
+    np.testing.assert_allclose(np.linalg.eigvalsh(m.inertia),
+                               np.sort(0.3 / 12 * np.array([0.06**2 + 0.08**2, 0.04**2 + 0.08**2,
+                                                             0.04**2 + 0.06**2])), rtol=1e-6)
+
+
+def test_from_mesh_fixes_winding(tmp_path):
+    pytest.importorskip("coacd")
+    box = trimesh.creation.box((0.05, 0.05, 0.05))
+    faces = box.faces.copy()
+    faces[[0, 5]] = faces[[0, 5]][:, ::-1]  # two faces wound inwards
+    path = _export(trimesh.Trimesh(box.vertices, faces, process=False), tmp_path / "flipped.obj")
+    m = O.from_mesh(path, mass=0.1)
+    assert m.visual.is_winding_consistent and m.visual.volume > 0
+    np.testing.assert_allclose(np.linalg.eigvalsh(m.inertia), 0.1 * 0.05**2 / 6, rtol=1e-6)

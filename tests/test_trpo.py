@@ -1,0 +1,284 @@
+"""TRPO learner: CG, Fisher-vector products, the trust-region line search, learning, K-run vmapping, checkpoints.
+
+All on the toy point-mass env. Few distinct jitted shapes (each costs seconds of XLA compile on 2 cores):
+the K=1 / 16-env training shape is shared by the K-run, line-search and checkpoint tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.flatten_util import ravel_pytree
+
+from train import checkpoint as ckpt
+from train import networks as nets
+from train.cg import conjugate_gradient, fisher_vector_product
+from train.normalize import init_normaliser, normalise
+from train.toy_env import PointMassEnv
+from train.trpo import (
+    TRPOConfig,
+    evaluate,
+    init_state,
+    iteration,
+    line_search,
+    policy_update,
+    prepare_batch,
+    rollout,
+    select_run,
+    train,
+)
+
+CONFIG = TRPOConfig()  # baselines' defaults throughout: nothing here is tuned for the toy task
+SMALL = PointMassEnv(num_envs=16, episode_length=50)
+
+
+def _assert_trees_close(a, b, tol: float) -> None:
+    """Leafwise |a - b| <= tol * max(1, max |b|): round-off is relative to a leaf's scale, not to each entry."""
+    la, ta = jax.tree_util.tree_flatten_with_path(a)
+    lb, tb = jax.tree_util.tree_flatten(b)
+    assert ta == tb
+    for (path, x), y in zip(la, lb):
+        x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+        scale = max(1.0, float(np.abs(y).max(initial=0.0)))
+        np.testing.assert_allclose(x, y, rtol=0, atol=tol * scale, err_msg=jax.tree_util.keystr(path))
+
+
+def _assert_trees_equal(a, b) -> None:
+    la, ta = jax.tree_util.tree_flatten(a)
+    lb, tb = jax.tree_util.tree_flatten(b)
+    assert ta == tb
+    for x, y in zip(la, lb):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+# ------------------------------------------------------------------------------------------- numerics
+
+
+def test_conjugate_gradient_solves_spd_system():
+    rng = np.random.default_rng(0)
+    q, _ = np.linalg.qr(rng.normal(size=(20, 20)))
+    a = (q * np.linspace(1.0, 10.0, 20)) @ q.T  # SPD, condition number 10
+    b = rng.normal(size=20)
+    x = conjugate_gradient(lambda v: jnp.asarray(a, jnp.float32) @ v, jnp.asarray(b, jnp.float32), iters=20)
+    residual = np.linalg.norm(a @ np.asarray(x, np.float64) - b) / np.linalg.norm(b)
+    assert residual < 1e-4
+    # Ten iterations (baselines' budget) already reduce the residual well below the start, not to zero.
+    x10 = conjugate_gradient(lambda v: jnp.asarray(a, jnp.float32) @ v, jnp.asarray(b, jnp.float32), iters=10)
+    assert 1e-4 < np.linalg.norm(a @ np.asarray(x10, np.float64) - b) / np.linalg.norm(b) < 0.1
+
+
+def test_fisher_vector_product_equals_kl_hessian():
+    kp, ko, kv, kn = jax.random.split(jax.random.PRNGKey(1), 4)
+    policy = nets.init_policy(kp, 3, 2, hidden=(4,))
+    # Move the parameters off the initialisation so that every block of the Hessian is non-trivial.
+    policy = jax.tree_util.tree_map(lambda x: x + 0.3 * jax.random.normal(kn, x.shape), policy)
+    obs = jax.random.normal(ko, (16, 3))
+    theta0, unravel = ravel_pytree(policy)
+    old_mean = nets.policy_mean(policy, obs)
+
+    def mean_kl(theta):
+        p = unravel(theta)
+        return jnp.mean(nets.gaussian_kl(old_mean, policy.log_std, nets.policy_mean(p, obs), p.log_std))
+
+    v = jax.random.normal(kv, theta0.shape)
+    damping = 0.1
+    hessian = jax.hessian(mean_kl)(theta0)
+    expected = hessian @ v + damping * v
+    got = fisher_vector_product(mean_kl, theta0, v, damping)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(expected), rtol=1e-4, atol=1e-5)
+    # The KL Hessian at the old parameters is a Fisher matrix: symmetric positive semi-definite.
+    assert np.linalg.eigvalsh(np.asarray(hessian, np.float64)).min() > -1e-5
+
+
+def test_normaliser_matches_numpy_and_clips():
+    from train.normalize import update
+
+    rng = np.random.default_rng(2)
+    x1, x2 = rng.normal(3.0, 2.0, size=(500, 4)), rng.normal(-1.0, 0.5, size=(300, 4))
+    stats = update(update(init_normaliser(4, count=1e-8), jnp.asarray(x1)), jnp.asarray(x2))
+    both = np.concatenate([x1, x2])
+    np.testing.assert_allclose(stats.mean, both.mean(0), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(stats.var, both.var(0), rtol=1e-4)
+    z = normalise(stats, jnp.asarray([[1e6, -1e6, 0.0, 0.0]]))
+    assert float(z[0, 0]) == 5.0 and float(z[0, 1]) == -5.0
+
+
+# ------------------------------------------------------------------------------------- trust region
+
+
+@pytest.fixture(scope="module")
+def batch_and_state():
+    """A real batch from the toy env with the initial policy, with its updated normaliser."""
+    state = init_state(SMALL, CONFIG, num_runs=1, seed=3)
+    keys = jax.random.split(jax.random.PRNGKey(4), 2)[:, None]
+    traj, _ = jax.jit(rollout, static_argnums=0)(SMALL, state.policy, state.value, state.normaliser, *keys)
+    normaliser, batch, _ = jax.jit(prepare_batch, static_argnums=0)(CONFIG, state.normaliser, traj)
+    return state, normaliser, batch
+
+
+def _losses_of(policy, normaliser, batch):
+    """Independent surrogate and mean KL (old || new) on run 0's batch, for flat parameters of run 0."""
+    policy0 = jax.tree_util.tree_map(lambda x: x[0], policy)
+    norm0 = jax.tree_util.tree_map(lambda x: x[0], normaliser)
+    obs, actions, adv = normalise(norm0, batch.obs[0]), batch.actions[0], batch.advantages[0]
+    theta0, unravel = ravel_pytree(policy0)
+    old_mean = nets.policy_mean(policy0, obs)
+    old_logp = nets.gaussian_log_prob(old_mean, policy0.log_std, actions)
+
+    def losses(theta):
+        p = unravel(theta)
+        mean = nets.policy_mean(p, obs)
+        surr = jnp.mean(jnp.exp(nets.gaussian_log_prob(mean, p.log_std, actions) - old_logp) * adv)
+        return surr, jnp.mean(nets.gaussian_kl(old_mean, policy0.log_std, mean, p.log_std))
+
+    return theta0, losses
+
+
+def test_accepted_step_respects_trust_region(batch_and_state):
+    state, normaliser, batch = batch_and_state
+    new_policy, info = jax.jit(policy_update, static_argnums=0)(CONFIG, state.policy, normaliser, batch)
+    assert float(info["accepted"][0]) == 1.0
+    theta0, losses = _losses_of(state.policy, normaliser, batch)
+    theta1 = ravel_pytree(jax.tree_util.tree_map(lambda x: x[0], new_policy))[0]
+    surr0, _ = losses(theta0)
+    surr1, kl = losses(theta1)
+    assert 0.0 < float(kl) <= 1.5 * CONFIG.max_kl
+    assert float(surr1) > float(surr0)
+    np.testing.assert_allclose(float(info["kl"][0]), float(kl), rtol=1e-3)
+    np.testing.assert_allclose(float(info["surrogate_improvement"][0]), float(surr1 - surr0), rtol=1e-3)
+
+
+def test_bad_steps_are_rejected_and_parameters_kept_exactly(batch_and_state):
+    state, normaliser, batch = batch_and_state
+    new_policy, _ = jax.jit(policy_update, static_argnums=0)(CONFIG, state.policy, normaliser, batch)
+    theta0, losses = _losses_of(state.policy, normaliser, batch)
+    step = ravel_pytree(jax.tree_util.tree_map(lambda x: x[0], new_policy))[0] - theta0
+    surr0, _ = losses(theta0)
+    search = jax.jit(lambda d: line_search(losses, theta0, d, surr0, CONFIG.max_kl))
+
+    good = search(step)
+    assert bool(good.accepted) and int(good.halvings) == 0
+    # Downhill: the surrogate falls at every step size. Too long: KL stays > 1.5 max_kl after 9 halvings.
+    # Not finite: NaN losses.
+    for bad in (-step, 1e4 * step, jnp.full_like(step, jnp.nan)):
+        result = search(bad)
+        assert not bool(result.accepted)
+        assert int(result.halvings) == CONFIG.line_search_steps
+        np.testing.assert_array_equal(np.asarray(result.theta), np.asarray(theta0))
+        assert float(result.kl) == 0.0 and float(result.improvement) == 0.0
+
+    # Through the whole update: a damping that makes the curvature negative leaves no trust-region step.
+    broken = dataclasses.replace(CONFIG, cg_damping=-1e3)
+    kept, info = jax.jit(policy_update, static_argnums=0)(broken, state.policy, normaliser, batch)
+    assert float(info["accepted"][0]) == 0.0
+    _assert_trees_equal(kept, state.policy)
+
+
+# -------------------------------------------------------------------------------------------- learning
+
+
+@pytest.mark.slow
+def test_trpo_learns_toy_task():
+    env = PointMassEnv(num_envs=128, episode_length=50)
+    state, history = train(env, CONFIG, seed=0, iterations=60)
+    ret, success = history["episode_return"][:, 0], history["success"][:, 0]
+    first, last = ret[:5].mean(), ret[-5:].mean()
+    # Observed: about -63 -> -13 and success 0.01 -> 0.3; the margins are a fraction of those gaps.
+    assert last > first + 10.0, (first, last)
+    assert success[-5:].mean() > success[:5].mean() + 0.1
+    accepted = history["accepted"][:, 0] == 1.0
+    assert accepted.mean() > 0.9
+    assert np.all(history["kl"][accepted, 0] <= 1.5 * CONFIG.max_kl)
+    assert np.all(history["surrogate_improvement"][accepted, 0] > 0)
+    assert history["explained_variance"][-5:, 0].mean() > 0.3
+
+    # The learned closed-loop policy (mean action) beats doing nothing on the same episodes.
+    learned = evaluate(env, state)
+    zero_policy = state.replace(policy=jax.tree_util.tree_map(jnp.zeros_like, state.policy))
+    idle = evaluate(env, zero_policy)
+    assert learned["episode_return"].mean() > idle["episode_return"].mean() + 10.0
+    assert learned["success"].mean() > idle["success"].mean() + 0.1
+
+
+# ------------------------------------------------------------------------------------------- K runs
+
+
+def test_vmapped_runs_equal_separate_runs():
+    steps = jax.jit(iteration, static_argnums=(0, 1))
+    batched = init_state(dataclasses.replace(SMALL, num_envs=48), CONFIG, num_runs=3, seed=5)
+    single = [init_state(SMALL, CONFIG, num_runs=1, seed=5 + k) for k in range(3)]
+    for _ in range(2):
+        batched, metrics = steps(dataclasses.replace(SMALL, num_envs=48), CONFIG, batched)
+        out = [steps(SMALL, CONFIG, s) for s in single]
+        single = [s for s, _ in out]
+    for k in range(3):
+        # Equal up to float32 round-off: batched and unbatched matmuls sum in different orders.
+        _assert_trees_close(select_run(batched, k), single[k], tol=1e-5)
+        _assert_trees_close({n: v[k] for n, v in metrics.items()}, {n: v[0] for n, v in out[k][1].items()}, 1e-5)
+    # The runs differ from each other (independent seeds), so the comparison above is not vacuous.
+    assert not np.allclose(batched.policy.mean[0].kernel[0], batched.policy.mean[0].kernel[1])
+
+
+# ------------------------------------------------------------------------------------------ checkpoints
+
+
+def test_checkpoint_round_trip(tmp_path):
+    state = init_state(SMALL, CONFIG, num_runs=2, seed=0)
+    state = state.replace(iteration=jnp.asarray(7, jnp.int32))
+    history = {"episode_return": np.arange(14.0).reshape(7, 2)}
+    path = ckpt.save(tmp_path, 7, state, {"note": [1, 2]}, history)
+    template = init_state(SMALL, CONFIG, num_runs=2, seed=99)
+    restored, step, meta, extra = ckpt.load(path, template)
+    _assert_trees_equal(restored, state)
+    assert step == 7 and meta == {"note": [1, 2]}
+    np.testing.assert_array_equal(extra["episode_return"], history["episode_return"])
+    with pytest.raises(ckpt.CheckpointError, match="expected"):
+        ckpt.load(path, init_state(SMALL, CONFIG, num_runs=3, seed=0))
+
+
+def test_resume_equals_uninterrupted(tmp_path):
+    full, full_history = train(SMALL, CONFIG, seed=1, iterations=4, checkpoint_dir=tmp_path / "a", checkpoint_every=2)
+    train(SMALL, CONFIG, seed=1, iterations=2, checkpoint_dir=tmp_path / "b", checkpoint_every=2)
+    resumed, resumed_history = train(
+        SMALL, CONFIG, seed=1, iterations=4, checkpoint_dir=tmp_path / "b", checkpoint_every=2, resume=True
+    )
+    _assert_trees_equal(resumed, full)
+    assert int(resumed.iteration) == 4
+    assert resumed_history.keys() == full_history.keys()
+    for name in full_history:
+        np.testing.assert_array_equal(resumed_history[name], full_history[name], err_msg=name)
+    assert [s for s, _ in ckpt.list_checkpoints(tmp_path / "b")] == [2, 4]
+
+
+def test_damaged_or_foreign_checkpoints_are_refused(tmp_path):
+    train(SMALL, CONFIG, seed=1, iterations=2, checkpoint_dir=tmp_path, checkpoint_every=2)
+    good = ckpt.latest(tmp_path)
+    # A crashed write leaves only a temporary, which is never taken for a checkpoint.
+    (tmp_path / ".tmp-ckpt_00000004-123").write_bytes(good.read_bytes()[:100])
+    assert ckpt.latest(tmp_path) == good
+
+    # Other settings than the ones it was written with: refused, not silently reinterpreted.
+    with pytest.raises(ckpt.CheckpointError, match="other settings"):
+        train(SMALL, dataclasses.replace(CONFIG, max_kl=0.01), seed=1, iterations=3, checkpoint_dir=tmp_path,
+              resume=True)
+
+    data = good.read_bytes()
+    truncated = tmp_path / "ckpt_00000006.msgpack"
+    truncated.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ckpt.CheckpointError, match="incomplete|checksum"):
+        train(SMALL, CONFIG, seed=1, iterations=8, checkpoint_dir=tmp_path, resume=True)
+
+    flipped = bytearray(data)
+    flipped[len(flipped) // 2] ^= 0xFF  # inside the payload: only the checksum can tell
+    truncated.write_bytes(bytes(flipped))
+    with pytest.raises(ckpt.CheckpointError):
+        train(SMALL, CONFIG, seed=1, iterations=8, checkpoint_dir=tmp_path, resume=True)
+
+    # Resuming from an empty directory starts from scratch.
+    fresh, _ = train(SMALL, CONFIG, seed=1, iterations=1, checkpoint_dir=tmp_path / "empty", resume=True)
+    assert int(fresh.iteration) == 1
+

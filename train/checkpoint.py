@@ -1,0 +1,149 @@
+"""Atomic, self-checking checkpoint files for pytrees of arrays.
+
+One checkpoint is one file `ckpt_<step:08d>.msgpack` in a directory. It is written under a temporary name in
+the same directory, fsync'd, then `os.replace`d onto its final name and the directory fsync'd, so a final
+name only ever holds a complete file; a crash leaves at most a stale temporary that readers ignore. The file
+carries a SHA-256 of its payload and the metadata it was written with: `load` refuses (raises
+`CheckpointError`) a file that is truncated, corrupted or does not match the template's structure, shapes and
+dtypes, instead of restoring something silently wrong.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from pathlib import Path
+from typing import Any, TypeVar
+
+import jax
+import numpy as np
+from flax import serialization
+
+T = TypeVar("T")
+
+FORMAT = "mjx-grasp-checkpoint"
+VERSION = 1
+_NAME = re.compile(r"^ckpt_(\d{8})\.msgpack$")
+_TMP_PREFIX = ".tmp-ckpt_"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint file is incomplete, corrupted or does not fit what it is restored into."""
+
+
+def path_for(directory: str | os.PathLike, step: int) -> Path:
+    """The final file name of the checkpoint of `step`."""
+    return Path(directory) / f"ckpt_{step:08d}.msgpack"
+
+
+def list_checkpoints(directory: str | os.PathLike) -> list[tuple[int, Path]]:
+    """(step, path) of every final-named checkpoint in `directory`, oldest first; temporaries are skipped."""
+    d = Path(directory)
+    if not d.is_dir():
+        return []
+    found = []
+    for p in d.iterdir():
+        m = _NAME.match(p.name)
+        if m and p.is_file():
+            found.append((int(m.group(1)), p))
+    return sorted(found)
+
+
+def latest(directory: str | os.PathLike) -> Path | None:
+    """The newest final-named checkpoint, or None. Its contents are validated by `load`."""
+    found = list_checkpoints(directory)
+    return found[-1][1] if found else None
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def save(
+    directory: str | os.PathLike,
+    step: int,
+    tree: Any,
+    meta: dict[str, Any] | None = None,
+    extra: dict[str, np.ndarray] | None = None,
+    keep: int | None = None,
+) -> Path:
+    """Atomically write `tree` (pytree of arrays), json-able `meta` and host arrays `extra` as checkpoint `step`.
+
+    keep: if given, delete all but the newest `keep` checkpoints afterwards.
+    """
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    state_dict = serialization.to_state_dict(jax.device_get(tree))
+    payload = serialization.msgpack_serialize(
+        {"tree": state_dict, "extra": {k: np.asarray(v) for k, v in (extra or {}).items()}}
+    )
+    record = {
+        "format": FORMAT,
+        "version": VERSION,
+        "step": int(step),
+        "meta": json.dumps(meta or {}, sort_keys=True),
+        "sha256": hashlib.sha256(payload).hexdigest(),
+        "payload": payload,
+    }
+    data = serialization.msgpack_serialize(record)
+    final = path_for(d, step)
+    tmp = d / f"{_TMP_PREFIX}{step:08d}-{os.getpid()}"
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, final)
+    _fsync_dir(d)
+    if keep is not None:
+        for _, old in list_checkpoints(d)[:-keep]:
+            old.unlink()
+    return final
+
+
+def read(path: str | os.PathLike) -> tuple[int, dict[str, Any], dict[str, Any], dict[str, np.ndarray]]:
+    """(step, meta, raw state dict, extra) of a checkpoint file, after checking its format and checksum."""
+    path = Path(path)
+    try:
+        record = serialization.msgpack_restore(path.read_bytes())
+        if not isinstance(record, dict) or record.get("format") != FORMAT:
+            raise CheckpointError(f"{path}: not a {FORMAT} file")
+        if record.get("version") != VERSION:
+            raise CheckpointError(f"{path}: version {record.get('version')}, expected {VERSION}")
+        payload = record["payload"]
+        if hashlib.sha256(payload).hexdigest() != record["sha256"]:
+            raise CheckpointError(f"{path}: checksum mismatch (corrupted file)")
+        body = serialization.msgpack_restore(payload)
+        return int(record["step"]), json.loads(record["meta"]), body["tree"], dict(body.get("extra", {}))
+    except CheckpointError:
+        raise
+    except Exception as e:  # msgpack raises a zoo of types on truncated input
+        raise CheckpointError(f"{path}: unreadable or incomplete checkpoint ({type(e).__name__}: {e})") from e
+
+
+def load(path: str | os.PathLike, template: T) -> tuple[T, int, dict[str, Any], dict[str, np.ndarray]]:
+    """Restore a checkpoint into the structure of `template`: (tree, step, meta, extra).
+
+    Raises CheckpointError unless every leaf exists with the template's shape and dtype.
+    """
+    step, meta, state_dict, extra = read(path)
+    try:
+        tree = serialization.from_state_dict(template, state_dict)
+    except Exception as e:
+        raise CheckpointError(f"{path}: does not match the expected structure ({e})") from e
+    want = jax.tree_util.tree_leaves_with_path(template)
+    got = jax.tree_util.tree_leaves(tree)
+    if len(want) != len(got):
+        raise CheckpointError(f"{path}: {len(got)} leaves, expected {len(want)}")
+    for (kp, w), g in zip(want, got):
+        w, g = np.asarray(w), np.asarray(g)
+        if w.shape != g.shape or w.dtype != g.dtype:
+            raise CheckpointError(
+                f"{path}: leaf {jax.tree_util.keystr(kp)} is {g.dtype}{list(g.shape)}, expected {w.dtype}{list(w.shape)}"
+            )
+    return jax.tree_util.tree_map(jax.numpy.asarray, tree), step, meta, extra

@@ -1,0 +1,55 @@
+"""Running mean / variance of observations and the clipped normalisation baselines' TRPO applies.
+
+Baselines (`ppo1/mlp_policy.py` with `common/mpi_running_mean_std.py`) starts from a pseudo-count of 1e-2
+with mean 0 and variance 1, floors the variance at 1e-2 (std >= 0.1) and clips normalised observations to
++-5. We keep the same numbers but merge batches with the parallel (Chan et al.) mean/variance update instead
+of raw sums and sums of squares: with millions of samples an iteration, float32 sums of squares lose the
+variance to cancellation.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class Normaliser:
+    """Running statistics of observations. mean, var: [D]; count: []."""
+
+    mean: jax.Array
+    var: jax.Array
+    count: jax.Array
+    clip: float = struct.field(pytree_node=False, default=5.0)
+    var_floor: float = struct.field(pytree_node=False, default=1e-2)
+
+
+def init_normaliser(size: int, clip: float = 5.0, var_floor: float = 1e-2, count: float = 1e-2) -> Normaliser:
+    """Identity-like statistics (mean 0, var 1) with a small pseudo-count, for observations of `size`."""
+    return Normaliser(
+        mean=jnp.zeros((size,), jnp.float32),
+        var=jnp.ones((size,), jnp.float32),
+        count=jnp.asarray(count, jnp.float32),
+        clip=clip,
+        var_floor=var_floor,
+    )
+
+
+def update(stats: Normaliser, x: jax.Array) -> Normaliser:
+    """Merge a batch into the statistics. x: [..., D] (all leading axes are samples)."""
+    x = x.reshape(-1, x.shape[-1]).astype(jnp.float32)
+    n = jnp.asarray(x.shape[0], jnp.float32)
+    batch_mean = jnp.mean(x, axis=0)
+    batch_var = jnp.mean((x - batch_mean) ** 2, axis=0)
+    total = stats.count + n
+    delta = batch_mean - stats.mean
+    mean = stats.mean + delta * (n / total)
+    m2 = stats.var * stats.count + batch_var * n + delta**2 * (stats.count * n / total)
+    return stats.replace(mean=mean, var=m2 / total, count=total)
+
+
+def normalise(stats: Normaliser, x: jax.Array) -> jax.Array:
+    """(x - mean) / std, clipped to +-clip. x: [..., D] -> [..., D]."""
+    std = jnp.sqrt(jnp.maximum(stats.var, stats.var_floor))
+    return jnp.clip((x - stats.mean) / std, -stats.clip, stats.clip)

@@ -1,0 +1,647 @@
+"""Trust Region Policy Optimisation in pure JAX for natively batched brax-style envs (SPEC S7).
+
+The algorithm is OpenAI baselines' `trpo_mpi` with its defaults; where our setting forces a choice the
+docstrings of `TRPOConfig` say what and why. One iteration is a single jitted function:
+
+    reset (fresh key) -> lax.scan of T env steps -> running obs statistics -> GAE(lam) advantages
+    -> policy update (surrogate gradient, CG with Fisher-vector products, KL-scaled step, line search)
+    -> value fit (Adam on minibatches)
+
+Env interface (any env, no import of mjx_grasp): `reset(rng) -> State`, `step(state, action [B, A]) -> State`,
+`num_envs` (B), `observation_size` (D), `action_size` (A), `episode_length` (T); `State` has `obs` [B, D],
+`reward` [B], `done` [B], `metrics` (dict of [B]); reset's and step's states must share one pytree structure.
+Episodes have a fixed horizon: all envs reset together and `done` is True at step T. An env whose
+`per_env_reset_keys` is True also accepts per-env keys [B, 2] in `reset`.
+
+K independent runs (one policy per pre-grasp, Table I) train at once: the env holds B = K * M envs, envs
+k*M .. (k+1)*M - 1 belong to run k, and all learner state carries a leading K axis. The networks and the update
+are vmapped over K; the env is stepped once for the whole batch (never vmapped: its shared time counter must
+stay a scalar). Run k of a K-run training with `seed` s behaves as a 1-run training with seed s + k (exactly so
+when the env takes per-env reset keys; an env that takes one key gets run 0's key, shared by all runs).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+import os
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from jax.flatten_util import ravel_pytree
+
+from train import checkpoint as ckpt
+from train import networks as nets
+from train.cg import conjugate_gradient, fisher_vector_product
+from train.normalize import Normaliser, init_normaliser, normalise
+from train.normalize import update as update_normaliser
+
+log = logging.getLogger(__name__)
+
+Metrics = dict[str, jax.Array]
+
+
+@dataclasses.dataclass(frozen=True)
+class TRPOConfig:
+    """TRPO hyper-parameters; defaults are baselines' `trpo_mpi.learn()` (SPEC S7).
+
+    Value-function minibatches: baselines fits the value function for 3 epochs of minibatch 64 over its 1024-step
+    batch, i.e. 16 Adam steps an epoch. Our batch is many parallel episodes (e.g. 4096 x 1000 steps), where
+    minibatch 64 would mean 64,000 Adam steps an iteration. We keep baselines' number of Adam steps instead:
+    `vf_num_minibatches` (16) disjoint minibatches an epoch of size batch / 16 (all samples used once an
+    epoch). Setting `vf_minibatch_size` fixes the size instead; each epoch then uses 16 minibatches of that size
+    drawn without replacement (baselines exactly: 64, at a batch of 1024).
+
+    `fvp_subsample`: baselines computes Fisher-vector products on every 5th sample (`arr[::5]`); so do we.
+    `line_search_steps`: step sizes 1, 1/2, ..., 1/2^9 are tried, as baselines' 10-pass loop; a step is accepted
+    when the losses are finite, mean KL <= kl_tolerance * max_kl and the surrogate improved (strictly: baselines'
+    `improve < 0` test also accepts an exactly unchanged surrogate, which only happens for a null step).
+    """
+
+    max_kl: float = 0.001
+    cg_iters: int = 10
+    cg_damping: float = 1e-2
+    cg_residual_tol: float = 1e-10
+    gamma: float = 0.99
+    lam: float = 1.0
+    ent_coef: float = 0.0
+    line_search_steps: int = 10
+    kl_tolerance: float = 1.5
+    fvp_subsample: int = 5
+    normalize_advantages: bool = True
+    vf_lr: float = 3e-4
+    vf_epochs: int = 3
+    vf_num_minibatches: int = 16
+    vf_minibatch_size: int | None = None
+    policy_hidden: tuple[int, ...] = (64, 64, 64)
+    value_hidden: tuple[int, ...] = (64, 64, 64)
+    init_log_std: float = 0.0
+    obs_clip: float = 5.0
+    obs_var_floor: float = 1e-2
+
+
+PRESETS: dict[str, TRPOConfig] = {
+    "baselines": TRPOConfig(),
+    # The toy env's 12.8K-sample batches give low-variance gradients; a 10x larger trust region lets a CPU
+    # demo learn in a few dozen iterations instead of hundreds. Everything else is baselines'.
+    "toy": TRPOConfig(max_kl=0.01),
+}
+
+
+@struct.dataclass
+class TrainState:
+    """Everything a training run needs to continue; every field but `iteration` has a leading run axis K."""
+
+    policy: nets.PolicyParams
+    value: nets.ValueParams
+    vf_opt_state: optax.OptState
+    normaliser: Normaliser
+    key: jax.Array  # [K, 2] uint32 PRNG keys, one stream per run
+    iteration: jax.Array  # [] int32, completed iterations
+
+
+@struct.dataclass
+class Trajectory:
+    """One batch of episodes, per run. obs: [K, T, M, D]; actions: [K, T, M, A]; others [K, T, M];
+    last_value: [K, M] (value of the state after the last step, used only if it is not terminal)."""
+
+    obs: jax.Array
+    actions: jax.Array
+    rewards: jax.Array
+    dones: jax.Array
+    values: jax.Array
+    last_value: jax.Array
+
+
+@struct.dataclass
+class Batch:
+    """Flattened samples, N = T * M per run. obs: [K, N, D]; actions: [K, N, A]; others [K, N]."""
+
+    obs: jax.Array
+    actions: jax.Array
+    advantages: jax.Array  # standardised if config.normalize_advantages
+    returns: jax.Array  # GAE(lam) returns: value-function targets
+    values: jax.Array  # values predicted during the rollout
+
+
+@struct.dataclass
+class LineSearchResult:
+    """Outcome of the backtracking line search (scalars per run)."""
+
+    theta: jax.Array  # [n] accepted parameters, or exactly the old ones
+    accepted: jax.Array  # bool
+    halvings: jax.Array  # step halvings before acceptance; line_search_steps if none was accepted
+    kl: jax.Array  # mean KL of the accepted step (0 if rejected)
+    improvement: jax.Array  # surrogate improvement of the accepted step (0 if rejected)
+
+
+# ----------------------------------------------------------------------------------------------- setup
+
+
+def _vf_optimizer(config: TRPOConfig) -> optax.GradientTransformation:
+    return optax.adam(config.vf_lr)
+
+
+def runs_of(env: Any, num_runs: int) -> int:
+    """Envs per run M = B / K; raises unless B is a multiple of K."""
+    if env.num_envs % num_runs:
+        raise ValueError(f"num_envs {env.num_envs} is not a multiple of num_runs {num_runs}")
+    return env.num_envs // num_runs
+
+
+def init_state(env: Any, config: TRPOConfig, num_runs: int = 1, seed: int = 0) -> TrainState:
+    """Fresh learner state for `num_runs` runs; run k is seeded with seed + k."""
+    runs_of(env, num_runs)
+    d, a = env.observation_size, env.action_size
+
+    def one(key: jax.Array) -> tuple:
+        k_pi, k_v, k_loop = jax.random.split(key, 3)
+        policy = nets.init_policy(k_pi, d, a, config.policy_hidden, config.init_log_std)
+        value = nets.init_value(k_v, d, config.value_hidden)
+        norm = init_normaliser(d, config.obs_clip, config.obs_var_floor)
+        return policy, value, _vf_optimizer(config).init(value), norm, k_loop
+
+    keys = jax.vmap(jax.random.PRNGKey)(seed + jnp.arange(num_runs))
+    policy, value, opt_state, norm, loop_keys = jax.vmap(one)(keys)
+    return TrainState(policy, value, opt_state, norm, loop_keys, jnp.asarray(0, jnp.int32))
+
+
+def select_run(state: TrainState, k: int) -> TrainState:
+    """The state of run k alone, with a run axis of 1 (e.g. for `evaluate` of one run or for `act`)."""
+    return jax.tree_util.tree_map(lambda x: x[k : k + 1] if x.ndim else x, state)
+
+
+# --------------------------------------------------------------------------------------------- rollout
+
+
+def _reset(env: Any, reset_keys: jax.Array) -> Any:
+    """Reset the whole batch. reset_keys: [K, 2], one per run."""
+    if getattr(env, "per_env_reset_keys", False):
+        k, m = reset_keys.shape[0], env.num_envs // reset_keys.shape[0]
+        keys = jax.vmap(lambda key: jax.random.split(key, m))(reset_keys)
+        return env.reset(keys.reshape(env.num_envs, *keys.shape[2:]))
+    return env.reset(reset_keys[0])
+
+
+def _episode(
+    env: Any,
+    policy: nets.PolicyParams,
+    value: nets.ValueParams | None,
+    normaliser: Normaliser,
+    reset_keys: jax.Array,
+    action_keys: jax.Array,
+    deterministic: bool,
+) -> tuple[Any, dict[str, jax.Array], tuple | None]:
+    """Run one fixed-horizon episode on the whole batch.
+
+    Returns (final env state, per-env episode sums {"return", metric names} [B], stacked per-step records
+    (obs [T, B, D], actions [T, B, A], rewards, dones, values [T, B]) or None when `value` is None).
+    """
+    k = reset_keys.shape[0]
+    b, d, a = env.num_envs, env.observation_size, env.action_size
+    m = b // k
+    state0 = _reset(env, reset_keys)
+
+    def step(carry: tuple, t: jax.Array) -> tuple:
+        state, sums = carry
+        obs = state.obs.reshape(k, m, d)
+        nobs = jax.vmap(normalise)(normaliser, obs)
+        mean = jax.vmap(nets.policy_mean)(policy, nobs)
+        if deterministic:
+            action = mean
+        else:
+            noise = jax.vmap(lambda key: jax.random.normal(jax.random.fold_in(key, t), (m, a)))(action_keys)
+            action = mean + jnp.exp(policy.log_std)[:, None, :] * noise
+        action = action.reshape(b, a)
+        nstate = env.step(state, action)
+        sums = {"return": sums["return"] + nstate.reward} | {
+            name: sums[name] + nstate.metrics[name].astype(jnp.float32) for name in nstate.metrics
+        }
+        if value is None:
+            return (nstate, sums), None
+        v = jax.vmap(nets.value)(value, nobs).reshape(b)
+        return (nstate, sums), (state.obs, action, nstate.reward, nstate.done, v)
+
+    zeros = jnp.zeros((b,), jnp.float32)
+    sums0 = {"return": zeros} | {name: zeros for name in state0.metrics}
+    (final, sums), records = jax.lax.scan(step, (state0, sums0), jnp.arange(env.episode_length))
+    return final, sums, records
+
+
+def _episode_metrics(env: Any, k: int, final: Any, sums: dict[str, jax.Array]) -> Metrics:
+    """Per-run batch means [K]: episode return, success, every env metric at the last step and over the episode."""
+    per_run = lambda x: x.reshape(k, -1).mean(axis=1)  # noqa: E731
+    out = {"episode_return": per_run(sums["return"])}
+    for name, last in final.metrics.items():
+        out[f"env/{name}/last"] = per_run(last.astype(jnp.float32))
+        out[f"env/{name}/mean"] = per_run(sums[name]) / env.episode_length
+    if "success" in final.metrics:
+        out["success"] = out["env/success/last"]
+    return out
+
+
+def rollout(
+    env: Any,
+    policy: nets.PolicyParams,
+    value: nets.ValueParams,
+    normaliser: Normaliser,
+    reset_keys: jax.Array,
+    action_keys: jax.Array,
+) -> tuple[Trajectory, Metrics]:
+    """Sample one batch of episodes with the stochastic policy (jit with static_argnums=0).
+
+    reset_keys, action_keys: [K, 2]. Returns the trajectory (layout in `Trajectory`) and per-run metrics [K].
+    """
+    k = reset_keys.shape[0]
+    b, d = env.num_envs, env.observation_size
+    final, sums, (obs, actions, rewards, dones, values) = _episode(
+        env, policy, value, normaliser, reset_keys, action_keys, deterministic=False
+    )
+    t = env.episode_length
+    # [T, B, ...] -> [K, T, M, ...]: run k owns the contiguous env block k*M .. (k+1)*M - 1.
+    per_run = lambda x: jnp.moveaxis(x.reshape(t, k, b // k, *x.shape[2:]), 1, 0)  # noqa: E731
+    last_obs = jax.vmap(normalise)(normaliser, final.obs.reshape(k, b // k, d))
+    traj = Trajectory(
+        obs=per_run(obs),
+        actions=per_run(actions),
+        rewards=per_run(rewards.astype(jnp.float32)),
+        dones=per_run(dones.astype(jnp.float32)),
+        values=per_run(values),
+        last_value=jax.vmap(nets.value)(value, last_obs),
+    )
+    return traj, _episode_metrics(env, k, final, sums)
+
+
+# ---------------------------------------------------------------------------------------- advantages
+
+
+def gae(
+    rewards: jax.Array, values: jax.Array, last_value: jax.Array, dones: jax.Array, gamma: float, lam: float
+) -> tuple[jax.Array, jax.Array]:
+    """Generalised advantage estimation. rewards, values, dones: [T, M]; last_value: [M] -> (adv, returns) [T, M].
+
+    With lam = 1 (baselines' TRPO default) the advantage is the discounted return minus V; `done` marks a
+    terminal step (no bootstrap through it).
+    """
+    nonterminal = 1.0 - dones
+    next_values = jnp.concatenate([values[1:], last_value[None]], axis=0)
+    deltas = rewards + gamma * nonterminal * next_values - values
+
+    def back(acc: jax.Array, x: tuple) -> tuple:
+        delta, nt = x
+        acc = delta + gamma * lam * nt * acc
+        return acc, acc
+
+    _, adv = jax.lax.scan(back, jnp.zeros_like(last_value), (deltas, nonterminal), reverse=True)
+    return adv, adv + values
+
+
+def _explained_variance(pred: jax.Array, target: jax.Array) -> jax.Array:
+    """1 - Var[target - pred] / Var[target]; 1 is perfect, 0 is no better than a constant. [N] -> []."""
+    return 1.0 - jnp.var(target - pred) / jnp.var(target)
+
+
+def prepare_batch(config: TRPOConfig, normaliser: Normaliser, traj: Trajectory) -> tuple[Normaliser, Batch, Metrics]:
+    """Update the observation statistics with the batch (before the update, as baselines) and build samples.
+
+    Returns (new normaliser [K], flattened batch, {"explained_variance": [K]}).
+    """
+    normaliser = jax.vmap(update_normaliser)(normaliser, traj.obs)
+    adv, ret = jax.vmap(functools.partial(gae, gamma=config.gamma, lam=config.lam))(
+        traj.rewards, traj.values, traj.last_value, traj.dones
+    )
+    k = adv.shape[0]
+    flat = lambda x: x.reshape(k, -1, *x.shape[3:])  # noqa: E731
+    adv, ret, values = flat(adv), flat(ret), flat(traj.values)
+    ev = jax.vmap(_explained_variance)(values, ret)
+    if config.normalize_advantages:
+        adv = (adv - adv.mean(axis=1, keepdims=True)) / (adv.std(axis=1, keepdims=True) + 1e-8)
+    batch = Batch(obs=flat(traj.obs), actions=flat(traj.actions), advantages=adv, returns=ret, values=values)
+    return normaliser, batch, {"explained_variance": ev}
+
+
+# ---------------------------------------------------------------------------------------- policy step
+
+
+def line_search(
+    losses: Callable[[jax.Array], tuple[jax.Array, jax.Array]],
+    theta: jax.Array,
+    fullstep: jax.Array,
+    surr_before: jax.Array,
+    max_kl: float,
+    kl_tolerance: float = 1.5,
+    max_steps: int = 10,
+) -> LineSearchResult:
+    """Backtracking line search along `fullstep` from `theta` ([n]); losses(theta) -> (surrogate, mean KL).
+
+    Tries theta + fullstep / 2^i for i = 0 .. max_steps - 1 and takes the first with finite losses,
+    KL <= kl_tolerance * max_kl and surrogate > surr_before; if none qualifies, returns `theta` unchanged.
+    """
+
+    def cond(carry: tuple) -> jax.Array:
+        i, accepted = carry[0], carry[1]
+        return (i < max_steps) & ~accepted
+
+    def body(carry: tuple) -> tuple:
+        i = carry[0]
+        candidate = theta + fullstep * (0.5**i)
+        surr, kl = losses(candidate)
+        improvement = surr - surr_before
+        ok = jnp.isfinite(surr) & jnp.isfinite(kl) & (kl <= kl_tolerance * max_kl) & (improvement > 0)
+        return i + 1, ok, candidate, kl, improvement
+
+    zero = jnp.zeros((), theta.dtype)
+    i, accepted, candidate, kl, improvement = jax.lax.while_loop(
+        cond, body, (jnp.asarray(0), jnp.asarray(False), theta, zero, zero)
+    )
+    return LineSearchResult(
+        theta=jnp.where(accepted, candidate, theta),
+        accepted=accepted,
+        halvings=i - accepted.astype(i.dtype),
+        kl=jnp.where(accepted, kl, 0.0),
+        improvement=jnp.where(accepted, improvement, 0.0),
+    )
+
+
+def _policy_update_one(
+    config: TRPOConfig, policy: nets.PolicyParams, normaliser: Normaliser, obs: jax.Array, actions: jax.Array,
+    advantages: jax.Array,
+) -> tuple[nets.PolicyParams, Metrics]:
+    """TRPO step for one run. obs: [N, D]; actions: [N, A]; advantages: [N]."""
+    nobs = normalise(normaliser, obs)
+    theta0, unravel = ravel_pytree(policy)
+    old_mean = jax.lax.stop_gradient(nets.policy_mean(policy, nobs))
+    old_log_std = jax.lax.stop_gradient(policy.log_std)
+    old_logp = nets.gaussian_log_prob(old_mean, old_log_std, actions)
+    sub = slice(None, None, config.fvp_subsample)
+    fvp_obs, fvp_old_mean = nobs[sub], old_mean[sub]
+
+    def surrogate(theta: jax.Array) -> jax.Array:
+        p = unravel(theta)
+        logp = nets.gaussian_log_prob(nets.policy_mean(p, nobs), p.log_std, actions)
+        gain = jnp.mean(jnp.exp(logp - old_logp) * advantages)
+        return gain + config.ent_coef * nets.gaussian_entropy(p.log_std)
+
+    def mean_kl(theta: jax.Array, o: jax.Array, m_old: jax.Array) -> jax.Array:
+        p = unravel(theta)
+        return jnp.mean(nets.gaussian_kl(m_old, old_log_std, nets.policy_mean(p, o), p.log_std))
+
+    def losses(theta: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return surrogate(theta), mean_kl(theta, nobs, old_mean)
+
+    surr_before, g = jax.value_and_grad(surrogate)(theta0)
+    kl_fisher = lambda th: mean_kl(th, fvp_obs, fvp_old_mean)  # noqa: E731
+    fvp = lambda v: fisher_vector_product(kl_fisher, theta0, v, config.cg_damping)  # noqa: E731
+    stepdir = conjugate_gradient(fvp, g, config.cg_iters, config.cg_residual_tol)
+    shs = 0.5 * jnp.dot(stepdir, fvp(stepdir))
+    # A null gradient or a non-positive curvature leaves no trust-region step: take a null step, which the
+    # line search rejects (no improvement), instead of dividing by zero.
+    usable = jnp.isfinite(shs) & (shs > 0)
+    lagrange = jnp.sqrt(jnp.where(usable, shs, 1.0) / config.max_kl)
+    fullstep = jnp.where(usable, stepdir / lagrange, 0.0)
+    result = line_search(
+        losses, theta0, fullstep, surr_before, config.max_kl, config.kl_tolerance, config.line_search_steps
+    )
+    info = {
+        "kl": result.kl,
+        "surrogate_improvement": result.improvement,
+        "expected_improvement": jnp.dot(g, fullstep),
+        "accepted": result.accepted.astype(jnp.float32),
+        "halvings": result.halvings.astype(jnp.float32),
+        "entropy": nets.gaussian_entropy(policy.log_std),
+        "grad_norm": jnp.linalg.norm(g),
+    }
+    return unravel(result.theta), info
+
+
+def policy_update(
+    config: TRPOConfig, policy: nets.PolicyParams, normaliser: Normaliser, batch: Batch
+) -> tuple[nets.PolicyParams, Metrics]:
+    """One TRPO policy step per run, vmapped over K (jit with static_argnums=0). Metrics: [K] each."""
+    return jax.vmap(functools.partial(_policy_update_one, config))(
+        policy, normaliser, batch.obs, batch.actions, batch.advantages
+    )
+
+
+# ------------------------------------------------------------------------------------------ value fit
+
+
+def _vf_minibatches(config: TRPOConfig, n: int) -> tuple[int, int]:
+    """(number, size) of value-function minibatches an epoch for n samples."""
+    num = config.vf_num_minibatches
+    size = config.vf_minibatch_size or n // num
+    if size < 1 or num * size > n:
+        raise ValueError(f"{num} value minibatches of {size} do not fit a batch of {n} samples")
+    return num, size
+
+
+def _fit_value_one(
+    config: TRPOConfig, value: nets.ValueParams, opt_state: optax.OptState, normaliser: Normaliser,
+    obs: jax.Array, returns: jax.Array, key: jax.Array,
+) -> tuple[nets.ValueParams, optax.OptState, Metrics]:
+    """Adam regression of V onto the returns for one run. obs: [N, D]; returns: [N]."""
+    opt = _vf_optimizer(config)
+    nobs = normalise(normaliser, obs)
+    num, size = _vf_minibatches(config, obs.shape[0])
+
+    def loss_fn(p: nets.ValueParams, o: jax.Array, r: jax.Array) -> jax.Array:
+        return jnp.mean((nets.value(p, o) - r) ** 2)
+
+    def minibatch(carry: tuple, idx: jax.Array) -> tuple:
+        p, s = carry
+        loss, grad = jax.value_and_grad(loss_fn)(p, nobs[idx], returns[idx])
+        updates, s = opt.update(grad, s, p)
+        return (optax.apply_updates(p, updates), s), loss
+
+    def epoch(carry: tuple, k: jax.Array) -> tuple:
+        idx = jax.random.permutation(k, obs.shape[0])[: num * size].reshape(num, size)
+        carry, losses = jax.lax.scan(minibatch, carry, idx)
+        return carry, losses.mean()
+
+    (value, opt_state), epoch_losses = jax.lax.scan(
+        epoch, (value, opt_state), jax.random.split(key, config.vf_epochs)
+    )
+    return value, opt_state, {"value_loss": epoch_losses[-1], "value_loss_first_epoch": epoch_losses[0]}
+
+
+def fit_value(
+    config: TRPOConfig, value: nets.ValueParams, opt_state: optax.OptState, normaliser: Normaliser,
+    batch: Batch, keys: jax.Array,
+) -> tuple[nets.ValueParams, optax.OptState, Metrics]:
+    """Fit the value function of every run (vmapped over K; jit with static_argnums=0). keys: [K, 2]."""
+    return jax.vmap(functools.partial(_fit_value_one, config))(
+        value, opt_state, normaliser, batch.obs, batch.returns, keys
+    )
+
+
+# ------------------------------------------------------------------------------------------ iteration
+
+
+def iteration(env: Any, config: TRPOConfig, state: TrainState) -> tuple[TrainState, Metrics]:
+    """One full TRPO iteration for all K runs (jit with static_argnums=(0, 1)). Metrics: [K] each."""
+    keys = jax.vmap(lambda k: jax.random.split(k, 4))(state.key)
+    next_key, reset_keys, action_keys, vf_keys = keys[:, 0], keys[:, 1], keys[:, 2], keys[:, 3]
+    traj, metrics = rollout(env, state.policy, state.value, state.normaliser, reset_keys, action_keys)
+    normaliser, batch, batch_info = prepare_batch(config, state.normaliser, traj)
+    policy, policy_info = policy_update(config, state.policy, normaliser, batch)
+    # The value targets and the advantages come from the rollout-time value function, so fitting after the
+    # policy step (as baselines does) changes nothing for this iteration's update.
+    value, opt_state, value_info = fit_value(config, state.value, state.vf_opt_state, normaliser, batch, vf_keys)
+    new_state = TrainState(policy, value, opt_state, normaliser, next_key, state.iteration + 1)
+    return new_state, metrics | batch_info | policy_info | value_info
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 3))
+def run_iterations(env: Any, config: TRPOConfig, state: TrainState, n: int) -> tuple[TrainState, Metrics]:
+    """`n` fused iterations in one call. Metrics: [n, K] each."""
+    if n == 1:
+        state, metrics = iteration(env, config, state)
+        return state, jax.tree_util.tree_map(lambda x: x[None], metrics)
+    return jax.lax.scan(lambda s, _: iteration(env, config, s), state, None, length=n)
+
+
+# ------------------------------------------------------------------------------------ using a policy
+
+
+def act(
+    policy: nets.PolicyParams,
+    normaliser: Normaliser,
+    obs: jax.Array,
+    key: jax.Array | None = None,
+    deterministic: bool = True,
+) -> jax.Array:
+    """Action of one run's policy (no run axis; see `select_run`). obs: [..., D] -> [..., A].
+
+    The mean action if deterministic, else a sample (needs `key`). The env clips to [-1, 1] itself.
+    """
+    mean = nets.policy_mean(policy, normalise(normaliser, obs))
+    if deterministic:
+        return mean
+    if key is None:
+        raise ValueError("a stochastic action needs a key")
+    return mean + jnp.exp(policy.log_std) * jax.random.normal(key, mean.shape)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3))
+def _evaluate(env: Any, state: TrainState, key: jax.Array, deterministic: bool) -> dict[str, jax.Array]:
+    k = state.key.shape[0]
+    reset_keys, action_keys = jax.vmap(lambda kk: jax.random.split(kk, 2))(jax.random.split(key, k)).swapaxes(0, 1)
+    final, sums, _ = _episode(env, state.policy, None, state.normaliser, reset_keys, action_keys, deterministic)
+    per_env = lambda x: x.reshape(k, -1)  # noqa: E731
+    out = {"episode_return": per_env(sums["return"])}
+    out |= {name: per_env(v.astype(jnp.float32)) for name, v in final.metrics.items()}
+    return out
+
+
+def evaluate(
+    env: Any, state: TrainState, key: jax.Array | None = None, deterministic: bool = True
+) -> dict[str, np.ndarray]:
+    """One episode on every env with each run's policy (mean action by default).
+
+    Returns per-env values [K, M]: "episode_return" and every env metric at the last step (e.g. "success").
+    """
+    key = jax.random.PRNGKey(0) if key is None else key
+    return jax.device_get(_evaluate(env, state, key, deterministic))
+
+
+# ---------------------------------------------------------------------------------------- training loop
+
+
+def _meta(env: Any, config: TRPOConfig, num_runs: int, seed: int) -> dict[str, Any]:
+    """What a checkpoint must agree with to be resumed by this training run."""
+    return {
+        "config": dataclasses.asdict(config),
+        "num_runs": num_runs,
+        "seed": seed,
+        "num_envs": env.num_envs,
+        "observation_size": env.observation_size,
+        "action_size": env.action_size,
+        "episode_length": env.episode_length,
+    }
+
+
+def _resume(
+    directory: str | os.PathLike, template: TrainState, meta: dict[str, Any]
+) -> tuple[TrainState, dict[str, np.ndarray]] | None:
+    """Latest checkpoint of `directory` restored into `template`, or None if there is none.
+
+    Raises CheckpointError if it is damaged or was written by a run with different settings.
+    """
+    path = ckpt.latest(directory)
+    if path is None:
+        return None
+    state, step, saved_meta, history = ckpt.load(path, template)
+    # json round trip: tuples in the config come back as lists.
+    if json.loads(json.dumps(meta, sort_keys=True)) != saved_meta:
+        diff = {k: (saved_meta.get(k), v) for k, v in json.loads(json.dumps(meta)).items() if saved_meta.get(k) != v}
+        raise ckpt.CheckpointError(f"{path}: written by a run with other settings (saved, now): {diff}")
+    if int(state.iteration) != step:
+        raise ckpt.CheckpointError(f"{path}: holds iteration {int(state.iteration)}, named {step}")
+    log.info("resuming from %s (iteration %d)", path, step)
+    return state, history
+
+
+def train(
+    env: Any,
+    config: TRPOConfig,
+    num_runs: int = 1,
+    seed: int = 0,
+    *,
+    iterations: int,
+    log_fn: Callable[[int, dict[str, np.ndarray]], None] | None = None,
+    checkpoint_dir: str | os.PathLike | None = None,
+    checkpoint_every: int = 10,
+    keep_checkpoints: int | None = 3,
+    resume: bool = False,
+    iterations_per_call: int = 1,
+) -> tuple[TrainState, dict[str, np.ndarray]]:
+    """Train `num_runs` independent policies on `env` until `iterations` iterations are complete in total.
+
+    log_fn(i, metrics) is called on the host after iteration i (0-based), metrics[name]: [K] numpy arrays.
+    Checkpoints (policy, value, optimiser, normaliser, RNG keys, iteration counter and the history so far) are
+    written atomically to `checkpoint_dir` every `checkpoint_every` iterations and at the end; with `resume`, the
+    latest one is continued exactly (a damaged or mismatching one raises CheckpointError). Up to
+    `iterations_per_call` iterations run in one jitted call (fewer host round trips; calls never straddle a
+    checkpoint). Returns the final state and the history {name: [iterations, K]}.
+    """
+    if iterations_per_call < 1 or checkpoint_every < 1:
+        raise ValueError("iterations_per_call and checkpoint_every must be >= 1")
+    state = init_state(env, config, num_runs, seed)
+    meta = _meta(env, config, num_runs, seed)
+    history: dict[str, list[np.ndarray]] = {}
+    if resume and checkpoint_dir is not None:
+        restored = _resume(checkpoint_dir, state, meta)
+        if restored is not None:
+            state, saved = restored
+            history = {name: list(values) for name, values in saved.items()}
+    # Host-side copy of the counter so that the loop never syncs on the device value.
+    done = int(state.iteration)
+    while done < iterations:
+        n = min(iterations_per_call, iterations - done)
+        if checkpoint_dir is not None:
+            n = min(n, checkpoint_every - done % checkpoint_every)
+        state, metrics = run_iterations(env, config, state, n)
+        metrics = jax.device_get(metrics)
+        for j in range(n):
+            row = {name: np.asarray(v[j]) for name, v in metrics.items()}
+            for name, v in row.items():
+                history.setdefault(name, []).append(v)
+            if log_fn is not None:
+                log_fn(done + j, row)
+        done += n
+        if checkpoint_dir is not None and (done % checkpoint_every == 0 or done == iterations):
+            stacked = {name: np.stack(v) for name, v in history.items()}
+            ckpt.save(checkpoint_dir, done, state, meta, stacked, keep=keep_checkpoints)
+    return state, {name: np.stack(v) for name, v in history.items()}
+
+
+if __name__ == "__main__":
+    from train.cli import main
+
+    main()
