@@ -67,7 +67,8 @@ class EnvConfig:
     noise_pos_radius: float = 0.015    # m
     noise_max_angle: float = 0.3       # rad
     contact_threshold: float = 0.01    # N, a link "is in contact" above this force
-    max_speed: float = 50.0            # m/s or rad/s, above this a scene counts as exploded
+    max_speed: float = 200.0           # m/s or rad/s, above this a scene counts as exploded (a free 0.1 kg
+                                       # object pushed by 12 N for 0.5 s reaches 60 m/s: stay above that)
     split: str = "train"               # pre-grasps that reset() samples from
     scene: scene_lib.SceneConfig = scene_lib.SceneConfig()
     reward: reward_lib.RewardConfig = reward_lib.RewardConfig()

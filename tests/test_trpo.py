@@ -22,12 +22,13 @@ from train.toy_env import PointMassEnv
 from train.trpo import (
     TRPOConfig,
     evaluate,
+    gae,
     init_state,
-    iteration,
     line_search,
     policy_update,
     prepare_batch,
     rollout,
+    run_iterations,
     select_run,
     train,
 )
@@ -86,12 +87,33 @@ def test_fisher_vector_product_equals_kl_hessian():
 
     v = jax.random.normal(kv, theta0.shape)
     damping = 0.1
-    hessian = jax.hessian(mean_kl)(theta0)
+    hessian = jax.jit(jax.hessian(mean_kl))(theta0)
     expected = hessian @ v + damping * v
-    got = fisher_vector_product(mean_kl, theta0, v, damping)
+    got = jax.jit(lambda t, u: fisher_vector_product(mean_kl, t, u, damping))(theta0, v)
     np.testing.assert_allclose(np.asarray(got), np.asarray(expected), rtol=1e-4, atol=1e-5)
     # The KL Hessian at the old parameters is a Fisher matrix: symmetric positive semi-definite.
     assert np.linalg.eigvalsh(np.asarray(hessian, np.float64)).min() > -1e-5
+
+
+def test_gae_lam1_is_discounted_return_minus_value():
+    rng = np.random.default_rng(5)
+    t, m, gamma = 7, 3, 0.9
+    rewards, values, last = rng.normal(size=(t, m)), rng.normal(size=(t, m)), rng.normal(size=m)
+    dones = np.zeros((t, m))
+    dones[3, 0] = dones[-1, 1] = 1.0  # env 0 ends mid-batch, env 1 at the end, env 2 is bootstrapped
+    returns = np.zeros((t, m))
+    future = last.copy()
+    for i in reversed(range(t)):
+        future = rewards[i] + gamma * (1.0 - dones[i]) * future
+        returns[i] = future
+    f = jax.jit(gae, static_argnums=(4, 5))
+    adv, ret = f(*(jnp.asarray(x, jnp.float32) for x in (rewards, values, last, dones)), gamma, 1.0)
+    np.testing.assert_allclose(adv, returns - values, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ret, returns, rtol=1e-5, atol=1e-5)
+    # lam = 0: one-step TD residuals.
+    adv0, _ = f(*(jnp.asarray(x, jnp.float32) for x in (rewards, values, last, dones)), gamma, 0.0)
+    next_v = np.concatenate([values[1:], last[None]])
+    np.testing.assert_allclose(adv0, rewards + gamma * (1 - dones) * next_v - values, rtol=1e-5, atol=1e-5)
 
 
 def test_normaliser_matches_numpy_and_clips():
@@ -208,19 +230,33 @@ def test_trpo_learns_toy_task():
 
 
 def test_vmapped_runs_equal_separate_runs():
-    steps = jax.jit(iteration, static_argnums=(0, 1))
-    batched = init_state(dataclasses.replace(SMALL, num_envs=48), CONFIG, num_runs=3, seed=5)
+    # train()'s own jitted step, so that the K=1 compile is shared with the checkpoint tests.
+    def steps(env, config, state):
+        state, metrics = run_iterations(env, config, state, 1)
+        return state, {name: v[0] for name, v in metrics.items()}
+
+    big = dataclasses.replace(SMALL, num_envs=48)
+    batched = init_state(big, CONFIG, num_runs=3, seed=5)
     single = [init_state(SMALL, CONFIG, num_runs=1, seed=5 + k) for k in range(3)]
-    for _ in range(2):
-        batched, metrics = steps(dataclasses.replace(SMALL, num_envs=48), CONFIG, batched)
+    for i in range(2):
+        batched, metrics = steps(big, CONFIG, batched)
         out = [steps(SMALL, CONFIG, s) for s in single]
         single = [s for s, _ in out]
+        if i == 0:
+            # Same envs, keys and networks: the first batch of each run and everything computed from it before
+            # the conjugate gradient agree to round-off.
+            for k in range(3):
+                for name in ("episode_return", "env/distance/mean", "value_loss", "explained_variance", "grad_norm"):
+                    np.testing.assert_allclose(metrics[name][k], out[k][1][name][0], rtol=1e-6, err_msg=name)
     for k in range(3):
-        # Equal up to float32 round-off: batched and unbatched matmuls sum in different orders.
-        _assert_trees_close(select_run(batched, k), single[k], tol=1e-5)
-        _assert_trees_close({n: v[k] for n, v in metrics.items()}, {n: v[0] for n, v in out[k][1].items()}, 1e-5)
+        # Measured: 1e-4 of a leaf's scale after two iterations. Batched and unbatched reductions sum in different
+        # orders (float32 round-off ~1e-7) and ten CG iterations on a Fisher matrix damped at 1e-2 amplify that
+        # (with cg_iters=1 the states agree to 1e-6). Any mix-up of envs, keys or runs shows at order 1.
+        _assert_trees_close(select_run(batched, k), single[k], tol=1e-3)
+        for name, v in metrics.items():
+            np.testing.assert_allclose(v[k], out[k][1][name][0], rtol=1e-3, atol=1e-7, err_msg=name)
     # The runs differ from each other (independent seeds), so the comparison above is not vacuous.
-    assert not np.allclose(batched.policy.mean[0].kernel[0], batched.policy.mean[0].kernel[1])
+    assert not np.allclose(batched.policy.mean[0].kernel[0], batched.policy.mean[0].kernel[1], atol=1e-2)
 
 
 # ------------------------------------------------------------------------------------------ checkpoints
@@ -237,7 +273,7 @@ def test_checkpoint_round_trip(tmp_path):
     assert step == 7 and meta == {"note": [1, 2]}
     np.testing.assert_array_equal(extra["episode_return"], history["episode_return"])
     with pytest.raises(ckpt.CheckpointError, match="expected"):
-        ckpt.load(path, init_state(SMALL, CONFIG, num_runs=3, seed=0))
+        ckpt.load(path, init_state(SMALL, CONFIG, num_runs=4, seed=0))
 
 
 def test_resume_equals_uninterrupted(tmp_path):
@@ -252,6 +288,10 @@ def test_resume_equals_uninterrupted(tmp_path):
     for name in full_history:
         np.testing.assert_array_equal(resumed_history[name], full_history[name], err_msg=name)
     assert [s for s, _ in ckpt.list_checkpoints(tmp_path / "b")] == [2, 4]
+    # Two iterations fused in one jitted scan: the same computation, up to XLA's fusion choices.
+    fused, fused_history = train(SMALL, CONFIG, seed=1, iterations=4, iterations_per_call=2)
+    _assert_trees_close(fused, full, tol=1e-5)
+    np.testing.assert_allclose(fused_history["episode_return"], full_history["episode_return"], rtol=1e-5)
 
 
 def test_damaged_or_foreign_checkpoints_are_refused(tmp_path):

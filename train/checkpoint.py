@@ -143,7 +143,6 @@ def load(path: str | os.PathLike, template: T) -> tuple[T, int, dict[str, Any], 
     for (kp, w), g in zip(want, got):
         w, g = np.asarray(w), np.asarray(g)
         if w.shape != g.shape or w.dtype != g.dtype:
-            raise CheckpointError(
-                f"{path}: leaf {jax.tree_util.keystr(kp)} is {g.dtype}{list(g.shape)}, expected {w.dtype}{list(w.shape)}"
-            )
+            name = jax.tree_util.keystr(kp)
+            raise CheckpointError(f"{path}: leaf {name} is {g.dtype}{list(g.shape)}, expected {w.dtype}{list(w.shape)}")
     return jax.tree_util.tree_map(jax.numpy.asarray, tree), step, meta, extra

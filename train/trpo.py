@@ -148,33 +148,41 @@ def _vf_optimizer(config: TRPOConfig) -> optax.GradientTransformation:
     return optax.adam(config.vf_lr)
 
 
-def runs_of(env: Any, num_runs: int) -> int:
+def envs_per_run(env: Any, num_runs: int) -> int:
     """Envs per run M = B / K; raises unless B is a multiple of K."""
     if env.num_envs % num_runs:
         raise ValueError(f"num_envs {env.num_envs} is not a multiple of num_runs {num_runs}")
     return env.num_envs // num_runs
 
 
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _init_run(obs_size: int, action_size: int, config: TRPOConfig, seed: jax.Array) -> tuple:
+    """Learner state of one run (no run axis), everything but the iteration counter."""
+    k_pi, k_v, k_loop = jax.random.split(jax.random.PRNGKey(seed), 3)
+    policy = nets.init_policy(k_pi, obs_size, action_size, config.policy_hidden, config.init_log_std)
+    value = nets.init_value(k_v, obs_size, config.value_hidden)
+    norm = init_normaliser(obs_size, config.obs_clip, config.obs_var_floor)
+    return policy, value, _vf_optimizer(config).init(value), norm, k_loop
+
+
 def init_state(env: Any, config: TRPOConfig, num_runs: int = 1, seed: int = 0) -> TrainState:
     """Fresh learner state for `num_runs` runs; run k is seeded with seed + k."""
-    runs_of(env, num_runs)
-    d, a = env.observation_size, env.action_size
-
-    def one(key: jax.Array) -> tuple:
-        k_pi, k_v, k_loop = jax.random.split(key, 3)
-        policy = nets.init_policy(k_pi, d, a, config.policy_hidden, config.init_log_std)
-        value = nets.init_value(k_v, d, config.value_hidden)
-        norm = init_normaliser(d, config.obs_clip, config.obs_var_floor)
-        return policy, value, _vf_optimizer(config).init(value), norm, k_loop
-
-    keys = jax.vmap(jax.random.PRNGKey)(seed + jnp.arange(num_runs))
-    policy, value, opt_state, norm, loop_keys = jax.vmap(one)(keys)
-    return TrainState(policy, value, opt_state, norm, loop_keys, jnp.asarray(0, jnp.int32))
+    envs_per_run(env, num_runs)
+    # One compiled init called K times, not a vmapped one: the orthogonal init's QR compiles for seconds, and a
+    # vmapped version would compile again for every K.
+    runs = [_init_run(env.observation_size, env.action_size, config, jnp.uint32(seed + k)) for k in range(num_runs)]
+    policy, value, opt_state, norm, keys = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
+    return TrainState(policy, value, opt_state, norm, keys, jnp.asarray(0, jnp.int32))
 
 
 def select_run(state: TrainState, k: int) -> TrainState:
-    """The state of run k alone, with a run axis of 1 (e.g. for `evaluate` of one run or for `act`)."""
+    """The state of run k alone, keeping a run axis of 1 (e.g. to `evaluate` one run on an env of M envs)."""
     return jax.tree_util.tree_map(lambda x: x[k : k + 1] if x.ndim else x, state)
+
+
+def policy_of(state: TrainState, k: int = 0) -> tuple[nets.PolicyParams, Normaliser]:
+    """Policy and observation statistics of run k without the run axis, as `act` takes them."""
+    return jax.tree_util.tree_map(lambda x: x[k], (state.policy, state.normaliser))
 
 
 # --------------------------------------------------------------------------------------------- rollout
@@ -183,7 +191,7 @@ def select_run(state: TrainState, k: int) -> TrainState:
 def _reset(env: Any, reset_keys: jax.Array) -> Any:
     """Reset the whole batch. reset_keys: [K, 2], one per run."""
     if getattr(env, "per_env_reset_keys", False):
-        k, m = reset_keys.shape[0], env.num_envs // reset_keys.shape[0]
+        m = env.num_envs // reset_keys.shape[0]
         keys = jax.vmap(lambda key: jax.random.split(key, m))(reset_keys)
         return env.reset(keys.reshape(env.num_envs, *keys.shape[2:]))
     return env.reset(reset_keys[0])
@@ -516,7 +524,7 @@ def act(
     key: jax.Array | None = None,
     deterministic: bool = True,
 ) -> jax.Array:
-    """Action of one run's policy (no run axis; see `select_run`). obs: [..., D] -> [..., A].
+    """Action of one run's policy (no run axis; see `policy_of`). obs: [..., D] -> [..., A].
 
     The mean action if deterministic, else a sample (needs `key`). The env clips to [-1, 1] itself.
     """

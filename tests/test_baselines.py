@@ -1,0 +1,174 @@
+"""Tests of mjx_grasp.baselines: Wilson intervals, the CT grid search, the physics score.
+
+One compiled rollout shape serves the whole module: donut (the cheapest object to compile), 8 scenes, the
+``tiny`` preset with a 0.2 s closing phase (``EPISODE``); every rollout here pads its pre-grasp table to the
+same size, so later rollouts hit the persistent compilation cache of the first (SPEC S11).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mjx_grasp import baselines as B, objects, pregrasps as P
+
+EPISODE = {"episode_steps": 20}   # 0.2 s of closing: the held pre-grasp below is closed by then (C MuJoCo)
+BATCH = 8
+
+
+def _side_grasp(palm_x: float, spread: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Palm on the donut's +x side looking at its centre, palm y = object z: fingers 1/2 above the ring, 3 below."""
+    z = np.array([-1.0, 0.0, 0.0])
+    y = np.array([0.0, 0.0, 1.0])
+    rot = np.stack([np.cross(y, z), y, z], -1)
+    return np.array([palm_x, 0.0, 0.0]), P.mat_to_quat(rot)
+
+
+@pytest.fixture(scope="module")
+def donut():
+    return objects.load("donut")
+
+
+@pytest.fixture(scope="module")
+def hold_and_miss():
+    """Two pre-grasps: a side grasp 1 cm off the ring (holds), the same 0.4 m away (fingers cannot reach)."""
+    (p0, q0), (p1, q1) = _side_grasp(0.06), _side_grasp(0.4)
+    return P.PregraspSet(object="donut", palm_pos=np.stack([p0, p1]), palm_quat=np.stack([q0, q1]),
+                         spread=np.zeros(2), train=np.ones(2, bool), score=np.full(2, np.nan))
+
+
+@pytest.fixture(scope="module")
+def scores(hold_and_miss, donut):
+    return B.physics_scores("donut", hold_and_miss, num_trials=4, preset="tiny", batch=BATCH, obj=donut, **EPISODE)
+
+
+# -- Wilson interval ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("k, n, lo, hi", [
+    (0, 10, 0.0, 0.27753),          # upper = z^2 / (n + z^2)
+    (10, 10, 0.72247, 1.0),
+    (5, 10, 0.23659, 0.76341),
+    (1, 2, 0.09453, 0.90547),
+])
+def test_wilson_known(k, n, lo, hi):
+    got = B.wilson_interval(k, n)
+    assert got == pytest.approx((lo, hi), abs=1e-4)
+
+
+@pytest.mark.parametrize("k, n", [(81, 263), (0, 3), (7, 150), (149, 150)])
+def test_wilson_matches_scipy(k, n):
+    from scipy.stats import binomtest, norm
+
+    ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    got = B.wilson_interval(k, n, z=float(norm.ppf(0.975)))
+    assert got == pytest.approx((ref.low, ref.high), abs=1e-9)
+
+
+def test_wilson_properties():
+    assert B.wilson_interval(0, 0) == (0.0, 1.0)
+    for n in (1, 7, 150):
+        for k in range(0, n + 1, max(1, n // 7)):
+            lo, hi = B.wilson_interval(k, n)
+            assert 0.0 <= lo <= k / n <= hi <= 1.0
+            lo2, hi2 = B.wilson_interval(k, n, z=2.576)
+            assert lo2 <= lo and hi2 >= hi
+    # symmetric about 1/2
+    lo, hi = B.wilson_interval(3, 20)
+    assert B.wilson_interval(17, 20) == pytest.approx((1 - hi, 1 - lo))
+    assert B.wilson_interval(50, 100, z=0)[0] == pytest.approx(0.5)
+    with pytest.raises(ValueError):
+        B.wilson_interval(3, 2)
+
+
+# -- CT grid search (selection logic, no physics) ----------------------------------------------------------------
+
+
+class _FakeRollout:
+    """Success iff the action's flexion is >= 0.75 and the spread action is 0; records the ids it saw."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, ids, action):
+        self.calls.append((np.array(ids), tuple(action)))
+        ok = action[0] >= 0.75 and action[3] == 0.0
+        return {"success": np.full(len(ids), ok), "unstable": np.zeros(len(ids), bool),
+                "displacement": np.zeros(len(ids))}
+
+
+def test_ct_selects_on_train_only(hold_and_miss):
+    pset = P.load("donut")
+    fake = _FakeRollout()
+    res = B.constant_torque("donut", pset, split="test", rollout=fake)
+    assert res.action == (0.75, 0.75, 0.75, 0.0)        # best on train, ties broken by grid order
+    train = set(pset.split("train"))
+    grid_calls, final = fake.calls[:-1], fake.calls[-1]
+    assert len(grid_calls) == len(B.ct_grid()) == 12
+    assert all(set(ids) <= train for ids, _ in grid_calls)
+    assert not set(final[0]) & train and len(final[0]) == len(pset.split("test"))
+    assert res.n == len(pset.split("test")) and res.k == res.n
+
+
+# -- physics: one compiled shape -----------------------------------------------------------------------------------
+
+
+def test_physics_score_hold_and_miss(scores):
+    s, info = scores
+    assert s.shape == (2,)
+    assert s[0] >= 0.75, f"the side grasp should hold under pose noise, score {s[0]}"
+    assert s[1] == 0.0, f"a palm 0.4 m away cannot hold, score {s[1]}"
+    assert info["num_trials"] == 4 and info["episode_steps"] == 20
+
+
+def test_perturbed_trials(hold_and_miss, donut):
+    trials, shift = B.perturbed_pregrasps(donut, hold_and_miss, np.array([0, 1]), num_trials=64)
+    assert len(trials) == 128
+    pos0, quat0 = hold_and_miss.object_pose_in_hand()
+    pos, quat = trials.object_pose_in_hand()
+    pos, quat = pos.reshape(2, 64, 3), quat.reshape(2, 64, 4)
+    # position offset within the 1.5 cm ball, plus the guarded approach's shift along +z of the hand
+    off = pos - pos0[:, None]
+    off[..., 2] -= shift.reshape(2, 64)
+    assert np.all(np.linalg.norm(off, axis=-1) <= 0.015 + 1e-6)
+    assert np.linalg.norm(off, axis=-1).max() > 0.01
+    angle = 2 * np.arccos(np.clip(np.abs(np.sum(quat * quat0[:, None], -1)), 0, 1))
+    assert np.all(angle <= 0.3 + 1e-5) and angle.max() > 0.2
+    # after the guarded approach nothing starts inside the hand; the far pre-grasp never needs it
+    assert np.all(P.check(trials, donut)["min_distance"] >= -P.GeneratorConfig.penetration_tol - 1e-4)
+    assert np.all(shift.reshape(2, 64)[1] == 0)
+    # trial noise of a pre-grasp does not depend on which others are scored
+    alone, _ = B.perturbed_pregrasps(donut, hold_and_miss, np.array([1]), num_trials=64)
+    np.testing.assert_allclose(alone.palm_pos, trials.palm_pos[64:], atol=1e-12)
+
+
+def test_ct_runs(hold_and_miss):
+    # 8 train + 8 test pre-grasps of the stored set, two grid points: a rate in [0, 1].
+    res = B.constant_torque("donut", split="test", preset="tiny", grid=[(1, 1, 1, 0), (0.5, 0.5, 0.5, 0)],
+                            batch=BATCH, max_pregrasps=8, **EPISODE)
+    assert res.n == 8 and 0.0 <= res.rate <= 1.0
+    assert res.action in {(1.0, 1.0, 1.0, 0.0), (0.5, 0.5, 0.5, 0.0)}
+    assert len(res.grid) == 2 and all(0 <= g["train_k"] <= 8 for g in res.grid)
+
+
+def test_score_and_store(tmp_path):
+    pset = P.load("donut")
+    P.save(pset, tmp_path)
+    out = B.score_and_store("donut", np.array([0, 1]), tmp_path, num_trials=4, preset="tiny", batch=BATCH,
+                            **EPISODE)
+    back = P.load("donut", tmp_path)                    # hash recomputed over the new scores
+    assert np.all(np.isfinite(back.score[:2])) and np.all(np.isnan(back.score[2:]))
+    np.testing.assert_array_equal(back.score, out.score)
+    assert back.meta["score"]["num_trials"] == 4 and back.meta["counts"] == pset.meta["counts"]
+    k, n, missing = B.p_above(back, np.arange(10))
+    assert n == 2 and missing == 8 and k == int(np.sum(back.score[:2] > 0.5))
+
+
+def test_p_above():
+    s = np.array([0.0, 0.5, 0.51, 1.0, np.nan])
+    g = P.PregraspSet(object="donut", palm_pos=np.zeros((5, 3)), palm_quat=np.tile([1.0, 0, 0, 0], (5, 1)),
+                      spread=np.zeros(5), train=np.ones(5, bool), score=s)
+    assert B.p_above(g, np.arange(5)) == (2, 4, 1)
+    assert math.isclose(B.PAPER_TABLE2["drill"][0], 7.3)

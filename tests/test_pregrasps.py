@@ -1,0 +1,210 @@
+"""Tests of mjx_grasp.pregrasps: the generator, its validity checks, the split, the stored files.
+
+No MJX compile here: the checks run in C MuJoCo and take seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from mjx_grasp import objects, pregrasps as P
+
+
+@pytest.fixture(scope="module")
+def donut():
+    return objects.load("donut")
+
+
+@pytest.fixture(scope="module")
+def small(donut):
+    return P.generate(donut, n=24, seed=3)
+
+
+@pytest.fixture(scope="module")
+def stored():
+    return {n: P.load(n) for n in objects.OBJECTS}
+
+
+def _arrays_equal(a: P.PregraspSet, b: P.PregraspSet) -> bool:
+    return a.object == b.object and all(
+        np.array_equal(getattr(a, f), getattr(b, f), equal_nan=(f == "score")) for f in P._FIELDS)
+
+
+def test_generator_deterministic(donut, small):
+    again = P.generate(donut, n=24, seed=3)
+    assert _arrays_equal(small, again)
+    assert small.meta["counts"] == again.meta["counts"]
+    other = P.generate(donut, n=24, seed=4)
+    assert not np.allclose(other.palm_pos, small.palm_pos)
+
+
+def test_generator_counts(small):
+    c = small.meta["counts"]
+    assert c["accepted"] == 24
+    assert c["generated"] == (c["accepted"] + c["rejected_geometry"] + c["rejected_intersection"]
+                              + c["rejected_reach"])
+
+
+def test_generated_pass_own_checks(donut, small):
+    res = P.check(small, donut)
+    assert np.all(res["min_distance"] >= -P.GeneratorConfig.penetration_tol)
+    assert np.all(res["facing"] > 0)
+    lo, hi = np.deg2rad(P.GeneratorConfig.spread_deg)
+    assert np.all((small.spread >= lo) & (small.spread <= hi))
+    np.testing.assert_allclose(np.linalg.norm(small.palm_quat, axis=-1), 1.0, atol=1e-12)
+    assert np.all(np.isnan(small.score))
+
+
+def test_reach_check_rejects_far_palm(donut):
+    # A palm 0.4 m away: no finger can touch; the same palm 1 cm away: they do.
+    checker = P.SceneChecker(donut)
+    for dist, touches in ((0.4, False), (0.06, True)):
+        g = P.PregraspSet(object="donut", palm_pos=np.array([[dist, 0.0, 0.0]]),
+                          palm_quat=P.mat_to_quat(P.look_rotation(np.array([[-1.0, 0, 0]]), np.array([0.0]))),
+                          spread=np.array([0.0]), train=np.ones(1, bool), score=np.full(1, np.nan))
+        pos, quat = g.object_pose_in_hand()
+        assert (checker.touching_links(pos[0], quat[0], 0.0, 1.0, stop_at=1) >= 1) == touches
+
+
+def test_intersection_check_catches_penetration(donut):
+    # Palm site inside the torus' tube: deep penetration.
+    g = P.PregraspSet(object="donut", palm_pos=np.array([[0.035, 0.0, 0.0]]),
+                      palm_quat=P.mat_to_quat(P.look_rotation(np.array([[-1.0, 0, 0]]), np.array([0.0]))),
+                      spread=np.array([0.0]), train=np.ones(1, bool), score=np.full(1, np.nan))
+    assert not P.check(g, donut)["valid"][0]
+
+
+@pytest.mark.parametrize("name", objects.OBJECTS)
+def test_stored_sets_valid(name, stored):
+    pset = stored[name]
+    assert 450 <= len(pset) <= 550
+    res = P.check(pset, objects.load(name))
+    assert res["valid"].all(), f"{(~res['valid']).sum()} stored pre-grasps of {name} fail the checks"
+    # Approaches come from all around: both signs of every object axis are used.
+    z = P.quat_to_mat(pset.palm_quat)[:, :, 2]
+    assert np.all((z > 0.5).sum(0) > 10) and np.all((z < -0.5).sum(0) > 10)
+
+
+@pytest.mark.parametrize("name", objects.OBJECTS)
+def test_stored_split(name, stored):
+    pset = stored[name]
+    n = len(pset)
+    train, test = pset.split("train"), pset.split("test")
+    assert abs(len(test) - 0.3 * n) <= 1 and len(train) + len(test) == n
+    assert not set(train) & set(test)
+    np.testing.assert_array_equal(pset.train, P.split_mask(n, pset.meta["seed"]))
+
+
+@pytest.mark.parametrize("n", [1, 7, 10, 499, 500, 501])
+def test_split_mask_sizes(n):
+    train = P.split_mask(n, 0)
+    assert abs((~train).sum() - 0.3 * n) <= 1
+    np.testing.assert_array_equal(train, P.split_mask(n, 0))
+
+
+def test_stored_donut_is_current(donut, stored):
+    # The generator is the source of truth: a stale file (generator changed, file not regenerated) fails here.
+    meta = stored["donut"].meta
+    fresh = P.generate(donut, n=meta["n"], seed=meta["seed"])
+    assert fresh.meta["counts"] == meta["counts"], f"assets/pregrasps/donut.npz is stale: run `{P.GENERATE_CMD}`"
+    np.testing.assert_allclose(fresh.palm_pos, stored["donut"].palm_pos, atol=1e-9)
+    np.testing.assert_allclose(fresh.palm_quat, stored["donut"].palm_quat, atol=1e-9)
+    np.testing.assert_array_equal(fresh.train, stored["donut"].train)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [n for n in objects.OBJECTS if n != "donut"])
+def test_stored_is_current(name, stored):
+    meta = stored[name].meta
+    fresh = P.generate(objects.load(name), n=meta["n"], seed=meta["seed"])
+    assert fresh.meta["counts"] == meta["counts"], f"assets/pregrasps/{name}.npz is stale: run `{P.GENERATE_CMD}`"
+    np.testing.assert_allclose(fresh.palm_pos, stored[name].palm_pos, atol=1e-9)
+
+
+def test_files_small():
+    size = sum(f.stat().st_size for f in P.DEFAULT_ASSET_DIR.glob("*.npz"))
+    assert size < 500_000
+
+
+def test_round_trip(tmp_path, small):
+    scored = small.with_scores(np.linspace(0, 1, len(small)), {"how": "test"})
+    path = P.save(scored, tmp_path)
+    assert path == tmp_path / "donut.npz"
+    back = P.load("donut", tmp_path)
+    assert _arrays_equal(back, scored)
+    assert back.train.dtype == bool
+    assert back.meta == json.loads(json.dumps(scored.meta))
+    assert back.content_hash() == scored.content_hash() != small.content_hash()
+
+
+def test_pose_inverse(small):
+    pos, quat = small.object_pose_in_hand()
+    back = P.from_object_pose_in_hand("donut", pos, quat, small.spread)
+    np.testing.assert_allclose(back.palm_pos, small.palm_pos, atol=1e-12)
+    np.testing.assert_allclose(np.abs(np.sum(back.palm_quat * small.palm_quat, -1)), 1.0, atol=1e-12)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match="python -m mjx_grasp.pregrasps"):
+        P.load("donut", tmp_path)
+
+
+def test_corrupted_file(tmp_path, small):
+    path = P.save(small, tmp_path)
+    raw = path.read_bytes()
+    path.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ValueError, match="corrupted"):
+        P.load("donut", tmp_path)
+    path.write_bytes(b"not a zip file at all")
+    with pytest.raises(ValueError, match="corrupted"):
+        P.load("donut", tmp_path)
+
+
+def _rewrite(path, **changes):
+    with np.load(path, allow_pickle=False) as z:
+        entries = {k: z[k] for k in z.files}
+    entries.update(changes)
+    np.savez_compressed(path, **entries)
+
+
+def test_wrong_version(tmp_path, small):
+    path = P.save(small, tmp_path)
+    _rewrite(path, format_version=np.array(P.FORMAT_VERSION + 1))
+    with pytest.raises(ValueError, match="format version"):
+        P.load("donut", tmp_path)
+
+
+def test_hash_mismatch(tmp_path, small):
+    # Editing any array, the scores included, without updating the hash is refused.
+    path = P.save(small, tmp_path)
+    _rewrite(path, score=np.full(len(small), 0.5))
+    with pytest.raises(ValueError, match="content hash"):
+        P.load("donut", tmp_path)
+    path = P.save(small, tmp_path)
+    _rewrite(path, train=~small.train)
+    with pytest.raises(ValueError, match="content hash"):
+        P.load("donut", tmp_path)
+
+
+def test_wrong_object_and_missing_entry(tmp_path, small):
+    path = P.save(dataclasses.replace(small, object="tape"), tmp_path)
+    path.rename(tmp_path / "donut.npz")
+    with pytest.raises(ValueError, match="holds object 'tape'"):
+        P.load("donut", tmp_path)
+    path = P.save(small, tmp_path)
+    with np.load(path, allow_pickle=False) as z:
+        entries = {k: z[k] for k in z.files if k != "palm_quat"}
+    np.savez_compressed(path, **entries)
+    with pytest.raises(ValueError, match="missing"):
+        P.load("donut", tmp_path)
+
+
+def test_make_env_loads_stored():
+    import mjx_grasp
+
+    env = mjx_grasp.make_env(("drill",), preset="tiny")
+    assert len(env.scenes[0].grasps) == len(P.load("drill"))

@@ -1,0 +1,93 @@
+"""Hand + object scenes: loading, grasp physics in C MuJoCo vs MJX, free-body motion under 12 N."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mjx_grasp import OBJECTS, hand, make_env, objects, scene
+
+
+@pytest.mark.parametrize("name", OBJECTS)
+def test_scene_loads_in_mujoco_and_mjx(name):
+    obj = objects.load(name)
+    m = scene.build(obj)
+    assert m.opt.gravity.tolist() == [0, 0, 0]
+    assert m.npair == len(obj.pieces) * len(hand.HAND_GEOMS)
+    idx = scene.index(m)
+    assert m.body_mass[idx.object_body] == pytest.approx(obj.mass, rel=1e-6)
+    mx = mjx.put_model(m)
+    assert mx.nq == m.nq == 15
+
+
+def test_unknown_object_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown object 'spoon'"):
+        make_env(("spoon",), preset="tiny")
+
+
+def _grasp_setup(name="donut"):
+    """The donut held between the fingers: the palm faces its rim from the side."""
+    obj = objects.load(name)
+    m = scene.build(obj)
+    idx = scene.index(m)
+    d = mujoco.MjData(m)
+    # donut axis along the hand's x; the rim's lower edge 1 cm above the palm surface
+    d.qpos[idx.object_qpos:idx.object_qpos + 3] = [0.0, 0.0, hand.DEFAULT_HAND.palm_top + 0.01 + 0.05]
+    d.qpos[idx.object_qpos + 3:idx.object_qpos + 7] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]
+    d.ctrl[:] = [1.0, 1.0, 1.0, 0.0]
+    mujoco.mj_forward(m, d)
+    return obj, m, idx, d
+
+
+def _touching_fingers(m, d) -> set[str]:
+    fingers = set()
+    for c in d.contact[:d.ncon]:
+        for g in c.geom:
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+            if name in hand.SENSING_LINKS and c.dist < 1e-4:
+                fingers.add(name.split("_")[0])
+    return fingers
+
+
+def test_closing_grasp_touches_with_two_fingers_and_mjx_matches_c():
+    _, m, idx, d = _grasp_setup()
+    mx = mjx.put_model(m)
+    dx = mjx.put_data(m, d)
+    n = 40 * 5  # 40 control steps of 5 physics steps
+
+    @jax.jit
+    def rollout(dx):
+        return jax.lax.fori_loop(0, n, lambda _, x: mjx.step(mx, x), dx)
+
+    dx = rollout(dx)
+    for _ in range(n):
+        mujoco.mj_step(m, d)
+    assert len(_touching_fingers(m, d)) >= 2
+    obj_c = d.qpos[idx.object_qpos:idx.object_qpos + 3]
+    obj_x = np.asarray(dx.qpos[idx.object_qpos:idx.object_qpos + 3])
+    assert np.all(np.isfinite(obj_x))
+    # MJX and C MuJoCo generate slightly different contacts, so a millimetre, not bit equality
+    np.testing.assert_allclose(obj_x, obj_c, atol=1e-3)
+    np.testing.assert_allclose(np.asarray(dx.qpos[idx.actuated_qpos]), d.qpos[idx.actuated_qpos], atol=2e-2)
+
+
+@pytest.mark.parametrize("name", ["drill", "tape"])
+def test_free_object_under_12N_moves_analytically(name):
+    """No contact, no gravity: x = 0.5 F/m t^2 after 0.5 s of 12 N (semi-implicit Euler: within 1 %)."""
+    obj = objects.load(name)
+    m = scene.build(obj)
+    idx = scene.index(m)
+    d = mujoco.MjData(m)
+    start = np.array([0.0, 0.0, 2.0])  # far from the hand
+    d.qpos[idx.object_qpos:idx.object_qpos + 3] = start
+    up = np.array([0.0, 0.6, 0.8])
+    d.xfrc_applied[idx.object_body, :3] = 12.0 * up
+    steps = round(0.5 / m.opt.timestep)
+    for _ in range(steps):
+        mujoco.mj_step(m, d)
+    moved = d.qpos[idx.object_qpos:idx.object_qpos + 3] - start
+    expected = 0.5 * 12.0 / obj.mass * 0.5**2
+    assert np.linalg.norm(moved) == pytest.approx(expected, rel=0.01)
+    np.testing.assert_allclose(moved / np.linalg.norm(moved), up, atol=1e-6)
