@@ -5,8 +5,8 @@ episode, then the environment's drop test (in its last ``step``). The action is 
 a grid of flexion actions ``CT_FLEX_GRID`` (the same on the three fingers; fractions of the 2 N m motor limit)
 times spread actions ``CT_SPREAD_GRID`` (fractions of the 1 N m spread motor), the best by train success (ties:
 the first in grid order, i.e. the lowest torque), then evaluated once on the test split. Why a grid: the paper
-gives no torque, full torque is not obviously best (it can squeeze a light object out of a fingertip grasp), and
-choosing on train keeps the test number honest.
+gives no torque, full torque is not obviously best (a hard, fast closing may push a free object out before the
+other fingers arrive), and choosing on train keeps the test number honest.
 
 Physics score (after Kappler et al. 2015): per pre-grasp, ``num_trials`` (31) open-loop grasp trials on noisy
 object poses; the score is the fraction of trials that hold, and "P > 0.5" is the share of a split's
@@ -15,11 +15,12 @@ pre-grasps whose score exceeds 0.5. One trial:
   by an offset uniform in a 1.5 cm ball, orientation by a rotation about its COM, axis uniform on the sphere,
   angle uniform in [-0.3, 0.3] rad (hand-frame axes). This is the planner's pose error: the hand goes where the
   pre-grasp says, the object is elsewhere;
-- guarded approach: a perturbed object that would start inside the open hand (deepest contact below -1 mm) is
-  moved along the approach direction, away from the palm, until it is clear (C MuJoCo, to 0.125 mm), as a hand
-  moving in along its approach stops at first contact. Without it a trial would start with deep penetration and
-  be decided by the solver's penetration recovery, not by the grasp. Trials that cannot be cleared within 6 cm
-  (never seen) keep their pose;
+- guarded approach: the open hand comes in along its approach direction and stops at the first contact deeper
+  than 1 mm (`pregrasps.SceneChecker.approach_shift`, C MuJoCo, sampled every 5 mm from outside the object,
+  refined to 0.16 mm); where the displaced object blocks the way, the trial starts there, farther out, instead of
+  with the object inside the hand (which would be decided by the solver's penetration recovery, not by the
+  grasp). The stored pre-grasps themselves are reachable this way (the generator checks it), so a noise-free
+  trial starts exactly at its pre-grasp;
 - closing: constant action (1, 1, 1, 0) (full flexion torque, spread motor off) for the whole episode of the
   chosen preset, then the environment's drop test;
 - success ("held"): the drop test passes, i.e. the object's centre of mass stays within ``drop_radius``
@@ -31,11 +32,13 @@ closed; here the object is free (gravity off) during closing, so a finger can pu
 which other pre-grasps are scored.
 
 Each evaluation is one batched, jitted rollout of the environment (`ConstantTorqueRollout`): the scenes of a
-call are padded to one fixed batch size, and the action is a traced argument, so the whole CT grid and the test
-evaluation reuse one compiled program. The physics score builds a `PregraspSet` of the perturbed trials and runs
-them through the same kind of rollout (chunks of ``batch`` scenes). Pre-grasp tables are padded to a multiple of
-``TABLE_PAD`` entries: jax hoists the table out of the program as an argument, so the CT and the score rollouts
-of one object, at one batch size, are the same program and compile once.
+call are padded to one fixed batch size (chunks of at most ``--batch`` scenes), and the actions are a traced
+per-scene argument, so the whole CT grid (every train pre-grasp under every candidate action) runs as one batch
+and the test evaluation reuses the same compiled program. The physics score builds a `PregraspSet` of the
+perturbed trials and runs them through the same kind of rollout. Pre-grasp tables are padded to a multiple of
+``TABLE_PAD`` entries: jax (0.12) hoists closed-over arrays out of the program as arguments, so the CT and the
+score rollouts of one object at one batch size lower to the same program, and the second one is a hit of the
+persistent compilation cache (``--jax-cache``; measured on CPU: about 10 s of tracing instead of 40-50 s).
 
 CLI (prints the P>0.5 and CT columns of Table II with 95 % Wilson intervals beside the paper's, writes
 ``table.md``, ``baselines.csv`` and ``baselines.json`` under ``--out``)::
@@ -44,7 +47,13 @@ CLI (prints the P>0.5 and CT columns of Table II with 95 % Wilson intervals besi
         [--compute-scores] [--max-pregrasps K] [--batch 4096] [--out results/baselines]
 
 ``--compute-scores`` runs the physics-score pass first and writes the scores into the pre-grasp files (the
-content hash is recomputed); without it the stored scores are used.
+content hash is recomputed; ``meta["score"]`` records the settings); without it the stored scores are used.
+``--merge`` keeps the rows of other objects already in ``--out``, so the full pass can run object by object.
+
+Sizes. The full pass (paper preset: 1000 + 100 steps an episode; 31 trials of 150 test pre-grasps, 4650 scenes
+an object; CT: 12 x 350 train scenes plus 150 test) is for a GPU. CPU-sized runs: ``--preset short`` (or
+``tiny``), ``--max-pregrasps 8 --num-trials 2 --batch 16`` (about 1.5-3 min an object on 2 cores, most of it
+compile).
 """
 
 from __future__ import annotations
@@ -128,7 +137,8 @@ class ConstantTorqueRollout:
 
     ``__call__(ids, action)`` runs the pre-grasps ``ids`` (indices into ``pset``) in chunks of ``batch`` scenes
     (the last one padded) and returns numpy ``{"success", "unstable", "displacement"}`` of shape ``[len(ids)]``.
-    ``action`` is ``[4]`` in [-1, 1] (three flexions, spread) and is traced: new actions reuse the compile.
+    ``action`` is ``[4]`` (the same for every scene) or ``[len(ids), 4]`` (one per scene), in [-1, 1] (three
+    flexions, spread). Actions are traced: new actions reuse the compile, and a whole CT grid fits one batch.
     """
 
     def __init__(self, name: str, pset: pregrasps_lib.PregraspSet, batch: int, preset: str = "paper",
@@ -141,31 +151,38 @@ class ConstantTorqueRollout:
         self._fn = jax.jit(self._run)
         self._rng = jax.random.PRNGKey(0)   # only feeds observation noise, which is off
 
-    def _run(self, ids: jax.Array, action: jax.Array, rng: jax.Array):
+    def _run(self, ids: jax.Array, actions: jax.Array, rng: jax.Array):
         env = self.env
         state = env.reset_to(rng, ids)
-        a = jnp.broadcast_to(action.astype(jnp.float32), (env.num_envs, env.action_size))
-        state = jax.lax.fori_loop(0, env.episode_length, lambda _, s: env.step(s, a), state)
+        state = jax.lax.fori_loop(0, env.episode_length, lambda _, s: env.step(s, actions), state)
         m = state.metrics
         return m["success"] > 0.5, m["unstable"] > 0.5, m["drop_displacement"]
 
-    def __call__(self, ids: np.ndarray, action: Sequence[float]) -> dict[str, np.ndarray]:
+    def __call__(self, ids: np.ndarray, action: Sequence[float] | np.ndarray) -> dict[str, np.ndarray]:
         ids = np.asarray(ids, np.int64)
-        if ids.ndim != 1 or (ids.size and (ids.min() < 0 or ids.max() >= self.num_pregrasps)):
-            raise ValueError(f"pre-grasp ids must be a 1-D array of indices into {self.num_pregrasps} pre-grasps")
-        action = jnp.asarray(np.asarray(action, np.float32).reshape(4))
+        if ids.ndim != 1 or len(ids) == 0 or ids.min() < 0 or ids.max() >= self.num_pregrasps:
+            raise ValueError(f"pre-grasp ids must be a non-empty 1-D array of indices into {self.num_pregrasps} "
+                             f"pre-grasps")
+        actions = np.asarray(action, np.float32)
+        actions = np.broadcast_to(actions.reshape(4), (len(ids), 4)) if actions.size == 4 else actions
+        if actions.shape != (len(ids), 4):
+            raise ValueError(f"action must be [4] or [{len(ids)}, 4], got {np.shape(action)}")
         out = {"success": [], "unstable": [], "displacement": []}
         for start in range(0, len(ids), self.batch):
             chunk = ids[start:start + self.batch]
-            padded = np.concatenate([chunk, np.full(self.batch - len(chunk), chunk[0])]).astype(np.int32)
-            res = jax.device_get(self._fn(jnp.asarray(padded), action, self._rng))
+            pad = self.batch - len(chunk)
+            c_ids = np.concatenate([chunk, np.full(pad, chunk[0])]).astype(np.int32)
+            c_act = np.concatenate([actions[start:start + len(chunk)], np.zeros((pad, 4), np.float32)])
+            res = jax.device_get(self._fn(jnp.asarray(c_ids), jnp.asarray(c_act), self._rng))
             for key, r in zip(out, res):
                 out[key].append(np.asarray(r)[: len(chunk)])
-        return {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in out.items()}
+        return {k: np.concatenate(v) for k, v in out.items()}
 
 
 def _batch_for(n: int, batch: int) -> int:
-    return min(_round_up(batch, BATCH_MULTIPLE), _round_up(n, BATCH_MULTIPLE))
+    """Scenes per chunk for ``n`` scenes with at most ``batch`` a chunk: as few chunks, as little padding."""
+    chunks = -(-n // max(1, batch))
+    return _round_up(-(-n // chunks), BATCH_MULTIPLE)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -212,17 +229,17 @@ def constant_torque(name: str, pset: pregrasps_lib.PregraspSet | None = None, sp
     eval_ids = _first(pset.split(split), max_pregrasps)
     if len(train_ids) == 0 or len(eval_ids) == 0:
         raise ValueError(f"{name}: empty train or {split!r} split")
+    n_train = len(train_ids)
     if rollout is None:
-        rollout = ConstantTorqueRollout(name, pset, _batch_for(max(len(train_ids), len(eval_ids)), batch),
-                                        preset, **overrides)
-    results = []
-    for a in grid:
-        t0 = time.perf_counter()
-        k = int(rollout(train_ids, a)["success"].sum())
-        results.append({"action": list(a), "train_k": k, "train_n": int(len(train_ids))})
-        if verbose:
-            print(f"  CT {name} action {a}: train {k}/{len(train_ids)} ({time.perf_counter() - t0:.1f} s)",
-                  flush=True)
+        rollout = ConstantTorqueRollout(name, pset, _batch_for(len(grid) * n_train, batch), preset, **overrides)
+    # The whole grid in one batch: every train pre-grasp under every candidate action.
+    t0 = time.perf_counter()
+    held = rollout(np.tile(train_ids, len(grid)), np.repeat(np.asarray(grid, np.float32), n_train, axis=0))
+    held = held["success"].reshape(len(grid), n_train)
+    results = [{"action": list(a), "train_k": int(h.sum()), "train_n": int(n_train)} for a, h in zip(grid, held)]
+    if verbose:
+        print(f"  CT {name}: {len(grid)} actions x {n_train} train pre-grasps in {time.perf_counter() - t0:.1f} s: "
+              + ", ".join(f"{tuple(r['action'][::3])}: {r['train_k']}" for r in results), flush=True)
     best = max(range(len(grid)), key=lambda i: (results[i]["train_k"], -i))
     action = tuple(grid[best])
     out = rollout(eval_ids, action)
@@ -264,10 +281,8 @@ def perturbed_pregrasps(obj: objects_lib.ObjectModel, pset: pregrasps_lib.Pregra
     if back_off:
         checker = pregrasps_lib.SceneChecker(obj)
         for j in range(len(p_n)):
-            new, s = checker.back_off(p_n[j], q_n[j], spread[j], tol)
-            if np.isfinite(s):
-                p_n[j] = new
-            shift[j] = s
+            shift[j] = checker.approach_shift(p_n[j], q_n[j], spread[j], tol)
+        p_n[:, 2] += shift
     trials = pregrasps_lib.from_object_pose_in_hand(obj.name, p_n, q_n, spread)
     return trials, shift
 
@@ -341,6 +356,12 @@ def _pct(k: int, n: int) -> str:
     return f"{100 * k / n:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] ({k}/{n})"
 
 
+def _jsonable(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    return str(x)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mjx_grasp.baselines",
                                  description="The P>0.5 and CT baselines of the paper's Table II.")
@@ -353,6 +374,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="run the physics-score pass first and write the scores into the pre-grasp files")
     ap.add_argument("--score-split", default="all", choices=["train", "test", "all"],
                     help="pre-grasps to score with --compute-scores (default all; the table needs only --split)")
+    ap.add_argument("--no-guarded-approach", action="store_true",
+                    help="score trials start at the noisy pose even where the object is inside the open hand")
     ap.add_argument("--skip-ct", action="store_true", help="only the P>0.5 column")
     ap.add_argument("--max-pregrasps", type=int, default=None,
                     help="use only the first K pre-grasps of each split (CPU-sized runs)")
@@ -360,6 +383,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the score's pose noise")
     ap.add_argument("--pregrasp-dir", default=None, help="pre-grasp files (default assets/pregrasps)")
     ap.add_argument("--out", default="results/baselines", help="folder for table.md, baselines.csv/json")
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the other objects' rows of an earlier run in --out (run object by object)")
     ap.add_argument("--jax-cache", default=str(Path(__file__).resolve().parents[1] / ".jax_cache"),
                     help="persistent XLA compilation cache ('' to disable)")
     args = ap.parse_args(argv)
@@ -382,7 +407,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.score_split != args.split:   # with --max-pregrasps, make sure the reported ones are scored
                 ids = np.union1d(ids, _first(pset.split(args.split), args.max_pregrasps))
             pset = score_and_store(name, ids, args.pregrasp_dir, num_trials=args.num_trials, preset=args.preset,
-                                   batch=args.batch, seed=args.seed, verbose=True, **overrides)
+                                   batch=args.batch, seed=args.seed, back_off=not args.no_guarded_approach,
+                                   verbose=True, **overrides)
         rep_ids = _first(pset.split(args.split), args.max_pregrasps)
         pk, pn, missing = p_above(pset, rep_ids)
         if missing:
@@ -408,10 +434,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows.append(row)
         print(f"  done in {row['seconds']} s", flush=True)
 
+    out = Path(args.out)
+    for r in rows:
+        r["max_pregrasps"] = args.max_pregrasps
+    if args.merge and (out / "baselines.json").is_file():
+        old = json.loads((out / "baselines.json").read_text()).get("rows", [])
+        rows = [r for r in old if r["object"] not in names] + rows
+        rows.sort(key=lambda r: objects_lib.OBJECTS.index(r["object"]))
+    settings = {(r["split"], r["preset"], r["episode_steps"], r["num_trials"], r.get("max_pregrasps")) for r in rows}
+    if len(settings) == 1:
+        caption = (f"Baselines on the {args.split} split, preset {args.preset!r} (episode {rows[0]['episode_steps']} "
+                   f"steps), physics score from {rows[0]['num_trials'] or '?'} trials"
+                   + (f", first {args.max_pregrasps} pre-grasps per split" if args.max_pregrasps else ""))
+    else:
+        caption = "Baselines (rows of different settings, see baselines.csv)"
     lines = [
-        f"Baselines on the {args.split} split, preset {args.preset!r} (episode {rows[0]['episode_steps']} steps)"
-        + (f", first {args.max_pregrasps} pre-grasps per split" if args.max_pregrasps else "")
-        + ". Success %, [95 % Wilson interval], (k/n); paper: Table II.",
+        caption + ". Success %, [95 % Wilson interval], (k/n); paper: Table II.",
         "",
         "| object | P>0.5 ours | P>0.5 paper | CT ours | CT paper | CT action (flex, spread) | CT train |",
         "| --- | --- | --- | --- | --- | --- | --- |",
@@ -425,10 +463,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     table = "\n".join(lines)
     print()
     print(table)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(table + "\n")
-    cols = ["object", "split", "preset", "episode_steps", "num_trials", "p05_k", "p05_n", "p05_missing", "p05_pct",
+    cols = ["object", "split", "preset", "episode_steps", "num_trials", "max_pregrasps", "p05_k", "p05_n", "p05_missing", "p05_pct",
             "p05_lo", "p05_hi", "p05_paper", "ct_k", "ct_n", "ct_pct", "ct_lo", "ct_hi", "ct_paper", "ct_flex",
             "ct_spread", "ct_train_pct", "seconds"]
     with open(out / "baselines.csv", "w", newline="") as f:
@@ -436,7 +473,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         w.writeheader()
         for r in rows:
             w.writerow({c: (f"{r[c]:.2f}" if isinstance(r.get(c), float) else r.get(c, "")) for c in cols})
-    (out / "baselines.json").write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1, default=str) + "\n")
+    (out / "baselines.json").write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1, default=_jsonable)
+                                        + "\n")
     print(f"\nwrote {out / 'table.md'}, {out / 'baselines.csv'}, {out / 'baselines.json'} "
           f"({time.perf_counter() - t_all:.1f} s in all)")
     return 0

@@ -149,7 +149,9 @@ class GraspEnv:
     """Hand + object scenes stepped as one batch. See the module docstring."""
 
     def __init__(self, objects: Sequence[objects_lib.ObjectModel], grasps: Sequence[pregrasps_lib.PregraspSet],
-                 cfg: EnvConfig):
+                 cfg: EnvConfig, pregrasp_ids: Sequence[np.ndarray] | np.ndarray | None = None):
+        """``pregrasp_ids``: if given, ``reset`` always starts scene i of object o at ``pregrasp_ids[o][i]``
+        (Table I's one policy per pre-grasp, evaluation on every test pre-grasp) instead of sampling ``cfg.split``."""
         cfg.validate()
         if len(objects) != len(grasps) or not objects:
             raise ValueError("need one pre-grasp set per object, and at least one object")
@@ -158,6 +160,17 @@ class GraspEnv:
         self.cfg = cfg
         self.scenes = tuple(_ObjectScene(o, g, cfg) for o, g in zip(objects, grasps))
         self.sub_batch = cfg.num_envs // len(objects)
+        self.fixed_ids = None
+        if pregrasp_ids is not None:
+            ids = pregrasp_ids if isinstance(pregrasp_ids, (tuple, list)) else [pregrasp_ids]
+            if len(ids) != len(self.scenes):
+                raise ValueError(f"need one pre-grasp id array per object ({len(self.scenes)})")
+            for s, i in zip(self.scenes, ids):
+                i = np.asarray(i)
+                if i.shape != (self.sub_batch,) or i.min() < 0 or i.max() >= len(s.grasps):
+                    raise ValueError(f"pre-grasp ids of {s.name!r}: need {self.sub_batch} indices in "
+                                     f"[0, {len(s.grasps)}), got shape {i.shape}")
+            self.fixed_ids = tuple(jnp.asarray(i, jnp.int32) for i in ids)
 
     # -- brax-style interface -------------------------------------------------------------------------------
     @property
@@ -181,8 +194,10 @@ class GraspEnv:
         return tuple(s.name for s in self.scenes)
 
     def reset(self, rng: jax.Array) -> State:
-        """Start every scene at a pre-grasp drawn uniformly from ``cfg.split`` (per object)."""
+        """Start every scene at a pre-grasp drawn uniformly from ``cfg.split`` (per object), or at the fixed ones."""
         keys = jax.random.split(rng, len(self.scenes) + 1)
+        if self.fixed_ids is not None:
+            return self.reset_to(keys[0], self.fixed_ids)
         ids = tuple(
             s.reset_pool[jax.random.randint(k, (self.sub_batch,), 0, s.reset_pool.shape[0])]
             for s, k in zip(self.scenes, keys[1:])
@@ -412,12 +427,13 @@ def _mat_to_quat(r: jax.Array) -> jax.Array:
 
 def make_env(objects: Sequence[str] | str = ("drill",), contacts: bool = True, pose_noise: bool = False,
              preset: str = "paper", pregrasps: Sequence[pregrasps_lib.PregraspSet] | None = None,
-             **overrides) -> GraspEnv:
+             pregrasp_ids: Sequence[np.ndarray] | np.ndarray | None = None, **overrides) -> GraspEnv:
     """Build the batched grasp environment (SPEC S10).
 
     ``objects``: names from ``mjx_grasp.OBJECTS`` (or one name). ``pregrasps``: one set per object; by default
     the stored database (``pregrasps.load``). ``overrides``: any ``EnvConfig`` field, ``scene_<field>`` for
-    ``SceneConfig`` and ``reward_<field>`` for ``RewardConfig``.
+    ``SceneConfig`` and ``reward_<field>`` for ``RewardConfig``. ``pregrasp_ids``: fixed start pre-grasps
+    (see ``GraspEnv``).
     """
     if isinstance(objects, str):
         objects = (objects,)
@@ -431,4 +447,4 @@ def make_env(objects: Sequence[str] | str = ("drill",), contacts: bool = True, p
     models = [objects_lib.load(n) for n in objects]
     if pregrasps is None:
         pregrasps = [pregrasps_lib.load(n) for n in objects]
-    return GraspEnv(models, list(pregrasps), cfg)
+    return GraspEnv(models, list(pregrasps), cfg, pregrasp_ids=pregrasp_ids)

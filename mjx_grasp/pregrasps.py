@@ -31,8 +31,11 @@ and chunk size, and the checks are deterministic C MuJoCo):
 3. geometric rejection (counted as ``rejected_geometry``): the ray misses the mesh, or the palm does not face
    the COM (a . (COM - palm) <= 0; happens for approaches into concave parts such as the donut's hole).
 4. intersection (``rejected_intersection``): C MuJoCo scene of `scene.build`, object placed by
-   `PregraspSet.object_pose_in_hand`, both spread joints set, fingers open, ``mj_forward``; reject if any contact
-   (palm or finger against any collision piece) has distance < -``penetration_tol`` (1 mm).
+   `PregraspSet.object_pose_in_hand`, both spread joints set, fingers open, kinematics + collision; reject if
+   any contact (palm or finger against any collision piece) has distance < -``penetration_tol`` (1 mm).
+   Approach path (``rejected_path``): the open hand must also get there on a straight way in along the approach
+   from outside the object (`SceneChecker.approach_shift`, sampled every 5 mm), as a hand that moves in to the
+   pre-grasp does; the physics score's noisy trials use the same guarded approach (baselines.py).
 5. reach (``rejected_reach``): from that state, the three flexion motors at full torque (action 1, spread action
    0), the object free, gravity off, for ``reach_time`` s (1 s, about the hand's full closing time); reject
    unless at least ``min_touching_links`` of the 9 finger links (palm excluded) touch the object at some step.
@@ -377,6 +380,11 @@ class SceneChecker:
         self.geom_link[link_geoms] = np.arange(len(link_geoms))
         self.flex_act = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{f}_flex")
                                   for f in hand_lib.FINGERS])
+        # Highest point (hand frame z, m) any hand geom's bounding sphere reaches with the fingers open.
+        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_kinematics(self.model, self.data)
+        hand_geoms = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in hand_lib.HAND_GEOMS]
+        self.hand_top = float(max(self.data.geom_xpos[g][2] + self.model.geom_rbound[g] for g in hand_geoms))
 
     def _place(self, obj_pos: np.ndarray, obj_quat: np.ndarray, spread: float) -> None:
         m, d, idx = self.model, self.data, self.idx
@@ -413,28 +421,29 @@ class SceneChecker:
                     break
         return int(touched.sum())
 
-    def back_off(self, obj_pos: np.ndarray, obj_quat: np.ndarray, spread: float, tol: float,
-                 max_shift: float = 0.06, step: float = 0.002) -> tuple[np.ndarray, float]:
-        """Move the object along the approach (+z of the hand frame, away from the palm) until no contact is
-        deeper than ``tol``: a guarded approach that stops at first contact. Returns ``(obj_pos, shift m)``;
-        the shift is the smallest found to 1/16 of ``step`` (inf if ``max_shift`` does not clear it)."""
+    def approach_shift(self, obj_pos: np.ndarray, obj_quat: np.ndarray, spread: float, tol: float,
+                       step: float = 0.005, refine: int = 5) -> float:
+        """Where a guarded straight approach stops: the open hand comes in along its approach (+z of the hand
+        frame) from where it cannot touch the object and stops at the first contact deeper than ``tol``.
+
+        Returns the stop's distance before the requested pose (m, the object shifted by it along +z of the
+        hand frame, away from the palm): 0 when the whole way in and the pose itself are clear. The way is
+        sampled every ``step`` m from the far end (thinner obstacles can be missed), the stop refined by
+        ``refine`` bisections (to step / 2^refine).
+        """
         up = np.array([0.0, 0.0, 1.0])
-        if self.min_distance(obj_pos, obj_quat, spread) >= -tol:
-            return np.asarray(obj_pos, np.float64), 0.0
-        lo, hi = 0.0, None
-        for k in range(1, int(np.ceil(max_shift / step)) + 1):
-            if self.min_distance(obj_pos + k * step * up, obj_quat, spread) >= -tol:
-                lo, hi = (k - 1) * step, k * step
-                break
-        if hi is None:
-            return np.asarray(obj_pos, np.float64), np.inf
-        for _ in range(4):
-            mid = 0.5 * (lo + hi)
-            if self.min_distance(obj_pos + mid * up, obj_quat, spread) >= -tol:
-                hi = mid
-            else:
-                lo = mid
-        return obj_pos + hi * up, hi
+        obj_pos = np.asarray(obj_pos, np.float64)
+        far = max(0.0, self.hand_top + self.obj.radius - float(obj_pos[2])) + step   # surely clear from here
+        hits = lambda t: self.min_distance(obj_pos + t * up, obj_quat, spread) < -tol
+        ts = np.arange(int(np.ceil(far / step)), -1, -1) * step                      # far end first
+        for t in ts:
+            if hits(t):
+                lo, hi = t, t + step
+                for _ in range(refine):
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if hits(mid) else (lo, mid)
+                return float(hi)
+        return 0.0
 
 
 def _first_hit(origins: np.ndarray, dirs: np.ndarray, tri: np.ndarray) -> np.ndarray:
@@ -505,7 +514,8 @@ def generate(obj, n: int = 500, seed: int = 0, cfg: GeneratorConfig = GeneratorC
     t0 = time.perf_counter()
     checker = SceneChecker(obj)
     rng = np.random.default_rng([seed, 0])
-    counts = {"generated": 0, "rejected_geometry": 0, "rejected_intersection": 0, "rejected_reach": 0}
+    counts = {"generated": 0, "rejected_geometry": 0, "rejected_intersection": 0, "rejected_path": 0,
+              "rejected_reach": 0}
     keep_pos, keep_quat, keep_spread = [], [], []
     while len(keep_spread) < n:
         if counts["generated"] >= cfg.max_candidates:
@@ -524,6 +534,9 @@ def generate(obj, n: int = 500, seed: int = 0, cfg: GeneratorConfig = GeneratorC
                 continue
             if checker.min_distance(obj_pos[i], obj_quat[i], c["spread"][i]) < -cfg.penetration_tol:
                 counts["rejected_intersection"] += 1
+                continue
+            if checker.approach_shift(obj_pos[i], obj_quat[i], c["spread"][i], cfg.penetration_tol) > 0:
+                counts["rejected_path"] += 1
                 continue
             if checker.touching_links(obj_pos[i], obj_quat[i], c["spread"][i], cfg.reach_time,
                                       stop_at=cfg.min_touching_links) < cfg.min_touching_links:
@@ -579,16 +592,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name in names:
         if name not in objects_lib.OBJECTS:
             ap.error(f"unknown object {name!r}: expected 'all' or names from {objects_lib.OBJECTS}")
-    print("| object | generated | rejected: geometry | rejected: intersection | rejected: reach | kept | train/test "
-          "| seconds | file |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| object | generated | rejected: geometry | rejected: intersection | rejected: approach path "
+          "| rejected: reach | kept | train/test | seconds | file |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for name in names:
         t0 = time.perf_counter()
         pset = generate(objects_lib.load(name), n=args.n, seed=args.seed)
         path = save(pset, args.out)
         c = pset.meta["counts"]
         print(f"| {name} | {c['generated']} | {c['rejected_geometry']} | {c['rejected_intersection']} | "
-              f"{c['rejected_reach']} | {c['accepted']} | {int(pset.train.sum())}/{int((~pset.train).sum())} | "
+              f"{c['rejected_path']} | {c['rejected_reach']} | {c['accepted']} | {int(pset.train.sum())}/{int((~pset.train).sum())} | "
               f"{time.perf_counter() - t0:.1f} | {path} ({path.stat().st_size} B) |", flush=True)
     return 0
 

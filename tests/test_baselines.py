@@ -2,7 +2,8 @@
 
 One compiled rollout shape serves the whole module: donut (the cheapest object to compile), 8 scenes, the
 ``tiny`` preset with a 0.2 s closing phase (``EPISODE``); every rollout here pads its pre-grasp table to the
-same size, so later rollouts hit the persistent compilation cache of the first (SPEC S11).
+same size, so later rollouts hit the persistent compilation cache of the first (SPEC S11). The three MJX
+tests are marked slow (about 40-50 s of compile on 2 cores when the cache is cold, 10 s of tracing each after).
 """
 
 from __future__ import annotations
@@ -93,10 +94,10 @@ class _FakeRollout:
         self.calls = []
 
     def __call__(self, ids, action):
-        self.calls.append((np.array(ids), tuple(action)))
-        ok = action[0] >= 0.75 and action[3] == 0.0
-        return {"success": np.full(len(ids), ok), "unstable": np.zeros(len(ids), bool),
-                "displacement": np.zeros(len(ids))}
+        action = np.broadcast_to(np.asarray(action, float).reshape(-1, 4), (len(ids), 4))
+        self.calls.append((np.array(ids), action.copy()))
+        ok = (action[:, 0] >= 0.75) & (action[:, 3] == 0.0)
+        return {"success": ok, "unstable": np.zeros(len(ids), bool), "displacement": np.zeros(len(ids))}
 
 
 def test_ct_selects_on_train_only(hold_and_miss):
@@ -105,16 +106,19 @@ def test_ct_selects_on_train_only(hold_and_miss):
     res = B.constant_torque("donut", pset, split="test", rollout=fake)
     assert res.action == (0.75, 0.75, 0.75, 0.0)        # best on train, ties broken by grid order
     train = set(pset.split("train"))
-    grid_calls, final = fake.calls[:-1], fake.calls[-1]
-    assert len(grid_calls) == len(B.ct_grid()) == 12
-    assert all(set(ids) <= train for ids, _ in grid_calls)
-    assert not set(final[0]) & train and len(final[0]) == len(pset.split("test"))
+    (grid_ids, grid_actions), (final_ids, final_actions) = fake.calls     # the grid in one batch, then test
+    assert len(grid_ids) == 12 * len(train) and set(grid_ids) == train
+    assert {tuple(a) for a in grid_actions} == set(B.ct_grid())
+    assert len(res.grid) == 12 and all(g["train_n"] == len(train) for g in res.grid)
+    assert not set(final_ids) & train and len(final_ids) == len(pset.split("test"))
+    assert np.all(final_actions == (0.75, 0.75, 0.75, 0.0))
     assert res.n == len(pset.split("test")) and res.k == res.n
 
 
 # -- physics: one compiled shape -----------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_physics_score_hold_and_miss(scores):
     s, info = scores
     assert s.shape == (2,)
@@ -144,6 +148,7 @@ def test_perturbed_trials(hold_and_miss, donut):
     np.testing.assert_allclose(alone.palm_pos, trials.palm_pos[64:], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_ct_runs(hold_and_miss):
     # 8 train + 8 test pre-grasps of the stored set, two grid points: a rate in [0, 1].
     res = B.constant_torque("donut", split="test", preset="tiny", grid=[(1, 1, 1, 0), (0.5, 0.5, 0.5, 0)],
@@ -153,6 +158,7 @@ def test_ct_runs(hold_and_miss):
     assert len(res.grid) == 2 and all(0 <= g["train_k"] <= 8 for g in res.grid)
 
 
+@pytest.mark.slow
 def test_score_and_store(tmp_path):
     pset = P.load("donut")
     P.save(pset, tmp_path)
@@ -164,6 +170,12 @@ def test_score_and_store(tmp_path):
     assert back.meta["score"]["num_trials"] == 4 and back.meta["counts"] == pset.meta["counts"]
     k, n, missing = B.p_above(back, np.arange(10))
     assert n == 2 and missing == 8 and k == int(np.sum(back.score[:2] > 0.5))
+
+
+def test_batch_for():
+    assert B._batch_for(4650, 4096) == 2328       # two chunks, 6 padded scenes
+    assert B._batch_for(350, 4096) == 352
+    assert B._batch_for(16, 8) == 8 and B._batch_for(3, 8) == 8
 
 
 def test_p_above():

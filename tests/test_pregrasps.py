@@ -46,7 +46,7 @@ def test_generator_counts(small):
     c = small.meta["counts"]
     assert c["accepted"] == 24
     assert c["generated"] == (c["accepted"] + c["rejected_geometry"] + c["rejected_intersection"]
-                              + c["rejected_reach"])
+                              + c["rejected_path"] + c["rejected_reach"])
 
 
 def test_generated_pass_own_checks(donut, small):
@@ -68,6 +68,27 @@ def test_reach_check_rejects_far_palm(donut):
                           spread=np.array([0.0]), train=np.ones(1, bool), score=np.full(1, np.nan))
         pos, quat = g.object_pose_in_hand()
         assert (checker.touching_links(pos[0], quat[0], 0.0, 1.0, stop_at=1) >= 1) == touches
+
+
+def test_generated_reachable_along_approach(donut, small):
+    checker = P.SceneChecker(donut)
+    pos, quat = small.object_pose_in_hand()
+    assert all(checker.approach_shift(p, q, s, 0.001) == 0.0 for p, q, s in zip(pos, quat, small.spread))
+
+
+def test_approach_shift_stops_at_first_contact(donut):
+    # Object centred 5 mm in front of the palm: the ring overlaps the palm; a hand coming in along the approach
+    # stops where the ring's near side (its tube is 2 cm thick) first touches the palm or a finger.
+    checker = P.SceneChecker(donut)
+    g = P.PregraspSet(object="donut", palm_pos=np.array([[0.0, 0.0, -0.005]]),
+                      palm_quat=np.array([[1.0, 0.0, 0.0, 0.0]]), spread=np.array([0.0]),
+                      train=np.ones(1, bool), score=np.full(1, np.nan))
+    pos, quat = g.object_pose_in_hand()
+    shift = checker.approach_shift(pos[0], quat[0], 0.0, 0.001)
+    assert shift > 0.01
+    moved = pos[0] + np.array([0.0, 0.0, shift])
+    assert checker.min_distance(moved, quat[0], 0.0) >= -0.001
+    assert checker.min_distance(moved - np.array([0.0, 0.0, 0.002]), quat[0], 0.0) < -0.001
 
 
 def test_intersection_check_catches_penetration(donut):

@@ -628,6 +628,10 @@ def train(
         if restored is not None:
             state, saved = restored
             history = {name: list(values) for name, values in saved.items()}
+    # Commit every leaf to the device the outputs will live on: a first call with uncommitted leaves (fresh jnp
+    # arrays) next to committed ones (an env's device-put model) compiles for a different key than every later
+    # call, i.e. the whole iteration would compile twice (seen: 49 s twice on the grasp env, CPU).
+    state = jax.device_put(state, jax.devices()[0])
     # Host-side copy of the counter so that the loop never syncs on the device value.
     done = int(state.iteration)
     while done < iterations:

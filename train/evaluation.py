@@ -1,0 +1,88 @@
+"""Evaluating trained policies on pre-grasp splits: success % with 95 % Wilson intervals (paper Sec. V-A).
+
+"The resulting policy is evaluated once on every sample of the test set": one deterministic episode (mean
+action) from every pre-grasp of the split, the batch padded to a multiple of ``pad`` scenes by repeating the
+split's pre-grasps (padding scenes are simulated but not counted).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import jax
+import numpy as np
+
+from mjx_grasp import baselines, env as env_lib, objects as objects_lib, pregrasps as pregrasps_lib
+from train import trpo
+
+
+@dataclasses.dataclass(frozen=True)
+class SplitResult:
+    object: str
+    split: str
+    n: int                      # pre-grasps evaluated
+    successes: int
+    success_ids: tuple[int, ...]
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.n
+
+    @property
+    def ci(self) -> tuple[float, float]:
+        return baselines.wilson_interval(self.successes, self.n)
+
+    def as_dict(self) -> dict:
+        lo, hi = self.ci
+        return {"object": self.object, "split": self.split, "n": self.n, "successes": self.successes,
+                "success_rate": self.rate, "ci95_low": lo, "ci95_high": hi}
+
+
+def split_env(objects: Sequence[str], split: str, contacts: bool, pose_noise: bool, preset: str,
+              pad: int = 16, **overrides) -> tuple[env_lib.GraspEnv, list[np.ndarray]]:
+    """An env whose scenes start at every pre-grasp of ``split`` of each object (one sub-batch per object)."""
+    sets = [pregrasps_lib.load(n) for n in objects]
+    ids = [s.split(split) for s in sets]
+    if any(len(i) == 0 for i in ids):
+        raise ValueError(f"an object has no pre-grasps in split {split!r}")
+    m = -(-max(len(i) for i in ids) // pad) * pad
+    padded = [np.resize(i, m) for i in ids]  # repeats the split's ids to fill the batch
+    env = env_lib.make_env(tuple(objects), contacts=contacts, pose_noise=pose_noise, preset=preset,
+                           pregrasps=sets, pregrasp_ids=padded, num_envs=m * len(objects), **overrides)
+    return env, ids
+
+
+def evaluate_on_split(state: trpo.TrainState, run: int, objects: Sequence[str], split: str = "test", *,
+                      contacts: bool, pose_noise: bool, preset: str, seed: int = 0,
+                      **overrides) -> list[SplitResult]:
+    """Success of run ``run``'s policy on every pre-grasp of ``split``, per object."""
+    env, ids = split_env(objects, split, contacts, pose_noise, preset, **overrides)
+    one = trpo.select_run(state, run)
+    out = trpo.evaluate(env, one, key=jax.random.PRNGKey(seed), deterministic=True)
+    success = np.asarray(out["success"]).reshape(len(objects), -1)
+    results = []
+    for o, name in enumerate(objects):
+        n = len(ids[o])
+        ok = success[o, :n] > 0.5
+        results.append(SplitResult(name, split, n, int(ok.sum()), tuple(int(i) for i in ids[o][ok])))
+    return results
+
+
+def markdown(results: Sequence[SplitResult]) -> str:
+    lines = ["| object | split | pre-grasps | success % | 95 % CI |", "| --- | --- | ---: | ---: | --- |"]
+    for r in results:
+        lo, hi = r.ci
+        lines.append(f"| {r.object} | {r.split} | {r.n} | {100 * r.rate:.1f} | {100 * lo:.1f}-{100 * hi:.1f} |")
+    return "\n".join(lines)
+
+
+def check_objects(names: Sequence[str]) -> tuple[str, ...]:
+    """Expand 'all' and refuse unknown names with the list of known ones."""
+    names = list(names)
+    if names == ["all"]:
+        return objects_lib.OBJECTS
+    for n in names:
+        if n not in objects_lib.OBJECTS:
+            raise ValueError(f"unknown object {n!r}: expected one of {', '.join(objects_lib.OBJECTS)} or 'all'")
+    return tuple(names)
