@@ -210,7 +210,10 @@ def run(a: argparse.Namespace) -> dict:
     if history:
         _write_atomic(csv_path, _csv_text(_scalar_rows(history)))
         variant = f"{'+'.join(a.objects)}, {'contacts' if a.contacts else 'no contacts'}, {'noise' if a.noise else 'no noise'}"
-        plot_learning_curve(history, out / "learning_curve.png", variant)
+        try:
+            plot_learning_curve(history, out / "learning_curve.png", variant)
+        except ImportError as e:  # matplotlib is optional on a bare accelerator image
+            logging.warning("no learning-curve plot: %s", e)
     summary = {"objects": a.objects, "contacts": a.contacts, "noise": a.noise, "preset": a.preset,
                "num_envs": a.num_envs, "num_runs": a.num_runs, "iterations": a.iterations, "train_wall_s": train_s,
                "device": f"{device.platform}:{getattr(device, 'device_kind', '')}"}
@@ -236,6 +239,8 @@ def run(a: argparse.Namespace) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    for noisy in ("jax", "absl", "root"):  # backend probing chatter
+        logging.getLogger(noisy).setLevel(logging.WARNING)
     p = parser()
     a = _resolve(p.parse_args(argv), p)
     try:
