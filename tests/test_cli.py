@@ -1,0 +1,60 @@
+"""`python -m train.trpo` end to end on a tiny config: outputs, test evaluation, exact resume, bad flags."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from train import cli
+
+TINY = ["--objects", "donut", "--preset", "tiny", "--num-envs", "4", "--no-progress", "--checkpoint-every", "1"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full")
+    summary = cli.main(TINY + ["--iterations", "3", "--out", str(out)])
+    return out, summary
+
+
+@pytest.mark.slow
+def test_cli_writes_checkpoint_csv_plot_and_eval(uninterrupted):
+    out, summary = uninterrupted
+    for name in ("args.json", "metrics.csv", "learning_curve.png", "eval.json", "eval.md", "summary.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert list((out / "checkpoints").iterdir())
+    assert list((out / "tb").iterdir())
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
+    assert {"success", "episode_return", "kl", "env/reward/drop/last"} <= set(rows[0])
+    (res,) = json.loads((out / "eval.json").read_text())
+    assert res["object"] == "donut" and res["n"] == 150  # every test pre-grasp, once
+    assert 0 <= res["ci95_low"] <= res["success_rate"] <= res["ci95_high"] <= 1
+
+
+@pytest.mark.slow
+def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
+    full, _ = uninterrupted
+    cli.main(TINY + ["--iterations", "2", "--out", str(tmp_path), "--no-eval"])
+    cli.main(["--resume", str(tmp_path), "--iterations", "3", "--no-eval"])
+    a = list(csv.DictReader(open(full / "metrics.csv")))
+    b = list(csv.DictReader(open(tmp_path / "metrics.csv")))
+    assert len(a) == len(b) == 3
+    for ra, rb in zip(a, b):
+        for key in ("episode_return", "success", "kl", "value_loss", "entropy"):
+            np.testing.assert_allclose(float(ra[key]), float(rb[key]), rtol=1e-6, atol=1e-7, err_msg=key)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--objects", "spoon"], "unknown object 'spoon'"),
+    (["--num-envs", "0"], "--num-envs must be >= 1"),
+    (["--iterations", "-1"], "--iterations must be >= 1"),
+    (["--preset", "huge"], "unknown --preset"),
+    (["--objects", "donut", "drill", "--num-envs", "3"], "multiple of the number of objects"),
+])
+def test_bad_flags_fail_fast(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(argv + ["--out", "/nonexistent/never-written"])
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
