@@ -1,0 +1,780 @@
+"""``python -m train.experiments``: the paper's Tables I-III (Merzic et al. 2019, Sec. V), with our numbers beside theirs.
+
+    python -m train.experiments --table 2 --objects all                    # GPU: paper-sized (see defaults below)
+    python -m train.experiments --table 1 2 3 --objects drill --seeds 3    # several tables share trainings
+    python -m train.experiments --table 2 --quick                          # CPU: the same code path, minutes
+
+Tables (success % of stable grasps, every cell with its 95 % Wilson interval, n and the number of seeds):
+
+- Table I, single object single pre-grasp: per object, P pre-grasps (default 100) drawn without replacement from
+  ``--table1-split`` (default ``test``, so that the CT action, chosen on the train split, never saw them) with
+  ``numpy.random.default_rng([seed, object index, 1])``; one policy per pre-grasp, all trained at once with
+  ``trpo.train(..., num_runs=P * S)`` on one env of ``P * S * M`` scenes whose ``pregrasp_ids`` give run k the
+  pre-grasp ``k // S`` on its envs ``k*M .. (k+1)*M - 1`` (run k is seed ``seed + k``). Each policy is then
+  tested once on its own pre-grasp, deterministic (mean action), no noise: `trpo.evaluate` on the training env
+  itself, taking the first of the run's M (identical) scenes; how often the M copies agree is recorded
+  (``replica_agreement``: 1.0 on CPU; MJX on a GPU may differ in round-off). Columns: P>0.5, CT, no contacts,
+  contacts.
+- Table II, single object multiple pre-grasps: one policy per object (per seed), trained on the train split
+  (every episode starts at train pre-grasps drawn uniformly), tested once on every test pre-grasp with
+  `evaluation.evaluate_on_split` (deterministic). Columns: P>0.5, CT (both on the test split), -C, C.
+- Table III, as II but tested with pose noise (the same noise keys for every policy: common random numbers);
+  four policies: {-C, C} x trained without (-N) / with (N) noise. The -N policies are Table II's policies (when
+  both tables run in one invocation they are trained once). CT and P>0.5 are Table II's: CT is open loop, so
+  observation noise does not change it, and the physics score has noise built in.
+
+Baselines (`mjx_grasp.baselines`): CT is one constant action chosen on the train split by the module's grid
+search (`constant_torque`; with ``--ct-max-train K`` on its first K train pre-grasps only), then run once on the
+table's pre-grasps with a shared `ConstantTorqueRollout` (Table I: the P pre-grasps; II/III: the test split).
+P>0.5 is the share of the table's pre-grasps whose stored physics score is > 0.5 (`baselines.p_above`). Scores
+are NaN until ``python -m mjx_grasp.baselines --compute-scores`` has written them: the cell then reads "n/a" and
+the run says so.
+
+Seeds: ``--seeds S`` trains S independent runs of every policy at once (``num_runs``; Table I: S per
+pre-grasp). A learned cell reports the mean over seeds of each seed's success %, and the Wilson interval pooled
+over all seed x pre-grasp trials (k = successes summed over seeds, n = S x pre-grasps). Every seed sees the same
+pre-grasps, so the mean equals the pooled k / n; the pooled interval treats the S x n trials as independent,
+which ignores the between-seed variance (the per-seed rates are in the JSON to judge it).
+
+Verdicts: for each claim of the paper (learned > CT, contacts >= no contacts, and in Table III noise-trained >=
+noise-free-trained under noise), every pair of cells is "holds (resolved)" when our intervals are disjoint in
+the claimed order, "reversed (resolved)" when disjoint in the other order, and "not resolved" when they overlap.
+
+Outputs under ``--out`` (default ``results/``; with ``--quick`` ``results/quick/``): ``table<N>.md``,
+``table<N>.csv`` (one row per cell), ``table<N>.png`` (bar chart with the paper's values as markers),
+``table<N>.json`` (everything: settings, device, every cell with per-seed counts and the ids of the pre-grasps
+held, CT actions, per-training wall-clock), and ``runs/<kind>/<object>-<variant>/`` per training: ``args.json``
+(as ``train.cli`` writes it, so `train.render` can load the policy), ``checkpoints/``, ``summary.json``.
+Trainings are resumed from their checkpoints (``--no-resume`` refuses existing ones): a run that is cut off
+continues where it stopped, and a finished one is reused without training.
+
+Sizes. Defaults are the paper's, for a GPU: ``--preset paper``; Tables II/III ``--num-envs 4096`` envs per policy,
+``--iterations 100``; Table I ``--pregrasps 100 --envs-per-pregrasp 32``, ``--iterations 100``. ``--quick`` is the
+same code path at CPU size: preset ``tiny``, object ``donut`` unless given, 8 envs per policy, 2 pre-grasps x 4
+envs for Table I, 2 iterations, CT grid on the first 4 train pre-grasps, XLA's fast-compile mode
+(``jax_disable_most_optimizations``: about half the compile time of each env program on CPU, slower steps,
+which is the right trade for tiny runs); explicit flags override any of these.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+# SPEC S1: the paper's tables, success % on the test set.
+PAPER: dict[int, dict[str, dict[str, float]]] = {
+    1: {
+        "donut": {"P>0.5": 37, "CT": 57, "-C": 81, "C": 91},
+        "bottle": {"P>0.5": 31, "CT": 43, "-C": 58, "C": 62},
+        "hammer": {"P>0.5": 26, "CT": 27, "-C": 45, "C": 48},
+        "drill": {"P>0.5": 15, "CT": 22, "-C": 38, "C": 46},
+        "tape": {"P>0.5": 17, "CT": 28, "-C": 35, "C": 37},
+    },
+    2: {
+        "donut": {"P>0.5": 48.0, "CT": 48.3, "-C": 51.7, "C": 56.3},
+        "bottle": {"P>0.5": 22.1, "CT": 51.5, "-C": 67.7, "C": 69.1},
+        "hammer": {"P>0.5": 26.4, "CT": 34.9, "-C": 35.8, "C": 38.7},
+        "drill": {"P>0.5": 7.3, "CT": 20.7, "-C": 23.2, "C": 25.6},
+        "tape": {"P>0.5": 15.6, "CT": 33.3, "-C": 40.0, "C": 41.5},
+    },
+    3: {
+        "donut": {"P>0.5": 37.9, "CT": 48.3, "-C -N": 50.6, "C -N": 51.7, "-C N": 52.9, "C N": 56.3},
+        "bottle": {"P>0.5": 27.9, "CT": 51.5, "-C -N": 64.7, "C -N": 64.7, "-C N": 63.2, "C N": 70.6},
+        "hammer": {"P>0.5": 16.0, "CT": 34.9, "-C -N": 33.9, "C -N": 35.8, "-C N": 34.9, "C N": 39.6},
+        "drill": {"P>0.5": 7.3, "CT": 20.7, "-C -N": 18.3, "C -N": 19.5, "-C N": 19.5, "C N": 28.0},
+        "tape": {"P>0.5": 15.5, "CT": 33.3, "-C -N": 39.3, "C -N": 40.7, "-C N": 43.7, "C N": 44.4},
+    },
+}
+
+# Learned columns: name -> (contacts, trained with pose noise). Test-time noise: Table III only.
+LEARNED: dict[int, dict[str, tuple[bool, bool]]] = {
+    1: {"-C": (False, False), "C": (True, False)},
+    2: {"-C": (False, False), "C": (True, False)},
+    3: {"-C -N": (False, False), "C -N": (True, False), "-C N": (False, True), "C N": (True, True)},
+}
+TEST_NOISE = {1: False, 2: False, 3: True}
+TITLES = {
+    1: "Table I: single object, single pre-grasp (one policy per pre-grasp, tested on its own pre-grasp)",
+    2: "Table II: single object, multiple pre-grasps (one policy per object, tested on the test split)",
+    3: "Table III: multiple pre-grasps, pose noise at test time (policies trained without -N / with N noise)",
+}
+BASELINE_COLUMNS = ("P>0.5", "CT")
+
+
+def columns(table: int) -> tuple[str, ...]:
+    return BASELINE_COLUMNS + tuple(LEARNED[table])
+
+
+# ---------------------------------------------------------------------------------------------- settings
+
+
+@dataclasses.dataclass(frozen=True)
+class Sizes:
+    """How big a run is. ``FULL`` is the paper's (GPU); ``QUICK`` is CPU-sized (tests, smoke runs)."""
+
+    preset: str
+    objects: tuple[str, ...]
+    iterations: int
+    num_envs: int            # Tables II/III: envs per policy (per seed)
+    pregrasps: int           # Table I: P
+    envs_per_pregrasp: int   # Table I: M
+    ct_max_train: int | None  # CT grid on the first K train pre-grasps (None: all)
+    fast_compile: bool
+
+
+FULL = Sizes(preset="paper", objects=("drill",), iterations=100, num_envs=4096, pregrasps=100,
+             envs_per_pregrasp=32, ct_max_train=None, fast_compile=False)
+QUICK = Sizes(preset="tiny", objects=("donut",), iterations=2, num_envs=8, pregrasps=2, envs_per_pregrasp=4,
+              ct_max_train=4, fast_compile=True)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m train.experiments", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--table", type=int, nargs="+", required=True, choices=(1, 2, 3),
+                   help="table(s) to produce; several in one call share trainings and baselines")
+    p.add_argument("--objects", nargs="+", default=None, help="object names or 'all' (default drill; quick: donut)")
+    p.add_argument("--quick", action="store_true", help="CPU-sized run of the same code path (see the module doc)")
+    p.add_argument("--out", default=None, help="output folder (default results/, quick: results/quick/)")
+    p.add_argument("--preset", default=None, help="env preset: paper, short, tiny (default paper; quick: tiny)")
+    p.add_argument("--iterations", type=int, default=None, help="TRPO iterations per training (100; quick 2)")
+    p.add_argument("--num-envs", type=int, default=None,
+                   help="Tables II/III: parallel envs per policy and seed (4096; quick 8)")
+    p.add_argument("--pregrasps", type=int, default=None, help="Table I: pre-grasps per object, P (100; quick 2)")
+    p.add_argument("--envs-per-pregrasp", type=int, default=None, help="Table I: envs per policy, M (32; quick 4)")
+    p.add_argument("--table1-split", default="test", choices=("train", "test", "all"),
+                   help="Table I draws its pre-grasps from this split (default test)")
+    p.add_argument("--seeds", type=int, default=1, help="independent runs of every policy, trained at once (1)")
+    p.add_argument("--seed", type=int, default=0, help="first seed; run k of a training is seed + k")
+    p.add_argument("--trpo-preset", default="baselines", help="TRPO preset (train.trpo.PRESETS)")
+    p.add_argument("--max-kl", type=float, default=None, help="override TRPO's max_kl")
+    p.add_argument("--ct-max-train", type=int, default=None,
+                   help="CT grid search on the first K train pre-grasps only (default all; quick 4)")
+    p.add_argument("--ct-batch", type=int, default=4096, help="most scenes in one CT rollout")
+    p.add_argument("--checkpoint-every", type=int, default=10)
+    p.add_argument("--iterations-per-call", type=int, default=1, help="TRPO iterations fused into one jitted call")
+    p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
+                   help="continue (or reuse) trainings found under --out (default on)")
+    p.add_argument("--fast-compile", action=argparse.BooleanOptionalAction, default=None,
+                   help="XLA fast-compile mode (default off; quick: on)")
+    p.add_argument("--jax-cache", default=str(REPO / ".jax_cache"),
+                   help="persistent XLA compilation cache ('' to disable)")
+    return p
+
+
+def resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Namespace:
+    from train import evaluation, trpo
+
+    sizes = QUICK if a.quick else FULL
+    for f in dataclasses.fields(Sizes):
+        if getattr(a, f.name, None) is None:
+            setattr(a, f.name, getattr(sizes, f.name))
+    a.table = sorted(set(a.table))
+    try:
+        a.objects = list(evaluation.check_objects(a.objects))
+    except ValueError as e:
+        p.error(str(e))
+    from mjx_grasp import env as env_lib
+
+    if a.preset not in env_lib.PRESETS:
+        p.error(f"unknown --preset {a.preset!r}: expected one of {', '.join(env_lib.PRESETS)}")
+    if a.trpo_preset not in trpo.PRESETS:
+        p.error(f"unknown --trpo-preset {a.trpo_preset!r}: expected one of {', '.join(trpo.PRESETS)}")
+    for name in ("iterations", "num_envs", "pregrasps", "envs_per_pregrasp", "seeds", "checkpoint_every",
+                 "iterations_per_call", "ct_batch"):
+        if getattr(a, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1")
+    if a.ct_max_train is not None and a.ct_max_train < 1:
+        p.error("--ct-max-train must be >= 1")
+    if a.max_kl is not None and not a.max_kl > 0:
+        p.error("--max-kl must be > 0")
+    if a.out is None:
+        a.out = str(REPO / "results" / "quick") if a.quick else str(REPO / "results")
+    return a
+
+
+# ------------------------------------------------------------------------------------------------- cells
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    from mjx_grasp import baselines
+
+    return baselines.wilson_interval(k, n)
+
+
+@dataclasses.dataclass
+class Cell:
+    """One table entry: ours (k of n over all seeds, mean over seeds), its interval, and the paper's number."""
+
+    column: str
+    k: int = 0
+    n: int = 0
+    per_seed: list[tuple[int, int]] = dataclasses.field(default_factory=list)
+    paper: float | None = None
+    note: str = ""
+    detail: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    @property
+    def available(self) -> bool:
+        return self.n > 0
+
+    @property
+    def seeds(self) -> int:
+        return len(self.per_seed)
+
+    @property
+    def pct(self) -> float:
+        """Mean over seeds of each seed's success % (baselines: one 'seed')."""
+        if not self.available:
+            return float("nan")
+        return 100.0 * float(np.mean([k / n for k, n in self.per_seed if n]))
+
+    @property
+    def ci(self) -> tuple[float, float]:
+        """95 % Wilson interval (%) pooled over all seed x pre-grasp trials."""
+        if not self.available:
+            return float("nan"), float("nan")
+        lo, hi = wilson(self.k, self.n)
+        return 100.0 * lo, 100.0 * hi
+
+    def text(self) -> str:
+        if not self.available:
+            return "n/a"
+        lo, hi = self.ci
+        seeds = f", {self.seeds} seeds" if self.seeds > 1 else ""
+        return f"{self.pct:.1f} [{lo:.1f}, {hi:.1f}] (n={self.n}{seeds})"
+
+    def as_dict(self) -> dict:
+        lo, hi = self.ci
+        return {"column": self.column, "pct": _num(self.pct), "ci95_low": _num(lo), "ci95_high": _num(hi),
+                "k": self.k, "n": self.n, "seeds": self.seeds, "per_seed": [list(x) for x in self.per_seed],
+                "paper_pct": self.paper, "note": self.note, **self.detail}
+
+
+def _num(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), 4)
+
+
+def learned_cell(column: str, per_seed_success: Sequence[np.ndarray], ids: np.ndarray, paper: float | None,
+                 **detail) -> Cell:
+    """A learned column from per-seed boolean success arrays over the same pre-grasps ``ids``."""
+    per_seed = [(int(np.sum(s)), int(len(s))) for s in per_seed_success]
+    held = [[int(i) for i in np.asarray(ids)[np.asarray(s, bool)]] for s in per_seed_success]
+    return Cell(column, k=sum(k for k, _ in per_seed), n=sum(n for _, n in per_seed), per_seed=per_seed,
+                paper=paper, detail={"held_ids_per_seed": held, **detail})
+
+
+def compare(a: Cell, b: Cell) -> str:
+    """Is a > b? 'holds (resolved)', 'reversed (resolved)', 'not resolved' (intervals overlap) or 'n/a'."""
+    if not (a.available and b.available):
+        return "n/a"
+    (alo, ahi), (blo, bhi) = a.ci, b.ci
+    if alo > bhi:
+        return "holds (resolved)"
+    if ahi < blo:
+        return "reversed (resolved)"
+    return "not resolved"
+
+
+# --------------------------------------------------------------------------------------------- the runner
+
+
+def _device() -> str:
+    import jax
+
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', '')} x{len(jax.devices())}"
+
+
+def _git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True,
+                              timeout=5).stdout.strip() or None
+    except Exception:
+        return None
+
+
+def _write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _variant_name(contacts: bool, noise: bool) -> str:
+    return ("C" if contacts else "noC") + ("-N" if noise else "")
+
+
+class Runner:
+    """Trains, evaluates and caches everything the requested tables need (trainings shared across tables)."""
+
+    def __init__(self, a: argparse.Namespace):
+        from train import trpo
+
+        self.a = a
+        self.out = Path(a.out)
+        self.config = trpo.PRESETS[a.trpo_preset]
+        if a.max_kl is not None:
+            self.config = dataclasses.replace(self.config, max_kl=a.max_kl)
+        self.trainings: dict[tuple, dict] = {}      # key -> {"state", "record"}
+        self.ct: dict[str, dict] = {}               # object -> {"rollout", "result"}
+        self.psets: dict[str, Any] = {}
+
+    # -- shared pieces --------------------------------------------------------------------------------------
+    def pset(self, name: str):
+        from mjx_grasp import pregrasps
+
+        if name not in self.psets:
+            self.psets[name] = pregrasps.load(name)
+        return self.psets[name]
+
+    def _train(self, key: tuple, env, num_runs: int, run_dir: Path, args_json: dict, label: str) -> dict:
+        """Train (or resume / reuse) ``num_runs`` runs on ``env``; cached under ``key``."""
+        if key in self.trainings:
+            return self.trainings[key]
+        from train import checkpoint as ckpt
+        from train import trpo
+
+        a = self.a
+        ckpt_dir = run_dir / "checkpoints"
+        if not a.resume and ckpt.latest(ckpt_dir) is not None:
+            raise SystemExit(f"error: {ckpt_dir} holds checkpoints; pass --resume (the default) to continue "
+                             f"them, or another --out")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        _write(run_dir / "args.json", json.dumps(args_json, indent=1))
+        times: list[float] = []
+        t_start = time.perf_counter()
+        t_last = [t_start]
+
+        def log_fn(i: int, m: dict[str, np.ndarray]) -> None:
+            now = time.perf_counter()
+            times.append(now - t_last[0])
+            t_last[0] = now
+            if i == 0 or (i + 1) % max(1, a.iterations // 10) == 0 or i + 1 == a.iterations:
+                s = float(np.mean(m["success"])) if "success" in m else float("nan")
+                print(f"    {label}: iteration {i + 1}/{a.iterations}, train success {s:.3f}, "
+                      f"return {float(np.mean(m['episode_return'])):.2f}, {times[-1]:.1f} s", flush=True)
+
+        state, history = trpo.train(env, self.config, num_runs=num_runs, seed=a.seed, iterations=a.iterations,
+                                    log_fn=log_fn, checkpoint_dir=ckpt_dir, checkpoint_every=a.checkpoint_every,
+                                    keep_checkpoints=2, resume=a.resume,
+                                    iterations_per_call=a.iterations_per_call)
+        wall = time.perf_counter() - t_start
+        record = {
+            "label": label, "run_dir": str(run_dir), "num_runs": num_runs, "num_envs": env.num_envs,
+            "iterations": a.iterations, "iterations_this_call": len(times), "wall_s": round(wall, 2),
+            "first_iteration_s": round(times[0], 2) if times else None,
+            "mean_iteration_s_after_first": round(float(np.mean(times[1:])), 3) if len(times) > 1 else None,
+            "device": _device(),
+            "final_train_success": (float(np.mean(history["success"][-1]))
+                                    if history and "success" in history else None),
+        }
+        _write(run_dir / "summary.json", json.dumps(record, indent=1))
+        print(f"    {label}: {record['iterations_this_call']} iteration(s) in {wall:.1f} s "
+              f"(first, with compile: {record['first_iteration_s']} s)", flush=True)
+        self.trainings[key] = {"state": state, "record": record, "env": env}
+        return self.trainings[key]
+
+    def _args_json(self, obj: str, contacts: bool, noise: bool, num_envs: int, num_runs: int, **extra) -> dict:
+        a = self.a
+        return {"objects": [obj], "contacts": contacts, "noise": noise, "preset": a.preset, "num_envs": num_envs,
+                "num_runs": num_runs, "seed": a.seed, "trpo_preset": a.trpo_preset, "max_kl": a.max_kl,
+                "iterations": a.iterations, "checkpoint_every": a.checkpoint_every,
+                "iterations_per_call": a.iterations_per_call, "written_by": "train.experiments", **extra}
+
+    def ct_result(self, name: str) -> dict:
+        """The CT action of ``name`` (grid search on the train split) and the rollout to run it elsewhere."""
+        if name in self.ct:
+            return self.ct[name]
+        from mjx_grasp import baselines
+
+        a = self.a
+        pset = self.pset(name)
+        n_train = len(pset.split("train")) if a.ct_max_train is None else min(a.ct_max_train,
+                                                                               len(pset.split("train")))
+        grid = baselines.ct_grid()
+        n = len(grid) * n_train
+        per_chunk = -(-n // -(-n // a.ct_batch))          # as few chunks as the cap allows, evenly filled
+        mult = baselines.BATCH_MULTIPLE
+        batch = max(mult, -(-per_chunk // mult) * mult)
+        t0 = time.perf_counter()
+        rollout = baselines.ConstantTorqueRollout(name, pset, batch, a.preset)
+        # split="train": the grid's own evaluation is on the (first K) train pre-grasps; the tables run the
+        # chosen action on their own pre-grasps with the same rollout (one compiled program).
+        res = baselines.constant_torque(name, pset, split="train", grid=grid, max_pregrasps=a.ct_max_train,
+                                        rollout=rollout)
+        info = {"action": list(res.action), "train_k": res.k, "train_n": res.n, "grid": res.grid,
+                "grid_train_pregrasps": n_train, "seconds_grid": round(time.perf_counter() - t0, 2)}
+        print(f"  CT {name}: action {tuple(round(x, 2) for x in res.action)} chosen on {n_train} train "
+              f"pre-grasps ({res.k}/{res.n} held), {info['seconds_grid']} s", flush=True)
+        self.ct[name] = {"rollout": rollout, "info": info}
+        return self.ct[name]
+
+    def ct_cell(self, name: str, ids: np.ndarray, paper: float | None) -> Cell:
+        ct = self.ct_result(name)
+        out = ct["rollout"](np.asarray(ids), ct["info"]["action"])
+        ok = np.asarray(out["success"], bool)
+        return Cell("CT", k=int(ok.sum()), n=len(ids), per_seed=[(int(ok.sum()), len(ids))], paper=paper,
+                    note=f"constant action {tuple(round(x, 2) for x in ct['info']['action'])} chosen on the train "
+                         f"split", detail={"held_ids": [int(i) for i in np.asarray(ids)[ok]],
+                                            "ct": {k: v for k, v in ct["info"].items() if k != "grid"},
+                                            "ct_grid": ct["info"]["grid"]})
+
+    def p_cell(self, name: str, ids: np.ndarray, paper: float | None) -> Cell:
+        from mjx_grasp import baselines
+
+        k, n, missing = baselines.p_above(self.pset(name), ids)
+        note = ""
+        if missing:
+            note = (f"{missing} of {len(ids)} pre-grasps have no physics score (run python -m mjx_grasp.baselines "
+                    f"--compute-scores)")
+        return Cell("P>0.5", k=k, n=n, per_seed=[(k, n)] if n else [], paper=paper, note=note,
+                    detail={"missing_scores": missing})
+
+    # -- Table I ----------------------------------------------------------------------------------------------
+    def table1_ids(self, name: str) -> np.ndarray:
+        from mjx_grasp import objects as objects_lib
+
+        pool = self.pset(name).split(self.a.table1_split)
+        if self.a.pregrasps > len(pool):
+            raise SystemExit(f"error: --pregrasps {self.a.pregrasps} > {len(pool)} pre-grasps in the "
+                             f"{self.a.table1_split} split of {name}")
+        rng = np.random.default_rng([self.a.seed, objects_lib.OBJECTS.index(name), 1])
+        return np.sort(rng.choice(pool, self.a.pregrasps, replace=False))
+
+    def table1_learned(self, name: str, column: str, contacts: bool, ids: np.ndarray) -> Cell:
+        import jax
+
+        from mjx_grasp import make_env
+        from train import trpo
+
+        a = self.a
+        s, m, p = a.seeds, a.envs_per_pregrasp, len(ids)
+        runs = p * s
+        # Run k = pregrasp (k // S), seed (k % S); run k owns envs k*M .. (k+1)*M - 1.
+        env_ids = np.repeat(ids, s * m)
+        key = ("single", name, contacts, tuple(int(i) for i in ids))
+        if key not in self.trainings:
+            env = make_env((name,), contacts=contacts, pose_noise=False, preset=a.preset, pregrasps=[self.pset(name)],
+                           pregrasp_ids=[env_ids], num_envs=runs * m)
+            variant = _variant_name(contacts, False)
+            run_dir = self.out / "runs" / "single" / f"{name}-{variant}-{a.preset}-P{p}xM{m}-S{s}"
+            args = self._args_json(name, contacts, False, m, runs, table=1,
+                                   run_pregrasp=[int(i) for i in np.repeat(ids, s)], pregrasp_index="absolute")
+            self._train(key, env, runs, run_dir, args, f"T1 {name} {column}")
+        tr = self.trainings[key]
+        t0 = time.perf_counter()
+        out = trpo.evaluate(tr["env"], tr["state"], key=jax.random.PRNGKey(a.seed), deterministic=True)
+        success = np.asarray(out["success"]) > 0.5                   # [K, M]
+        agreement = float(np.mean(success == success[:, :1]))
+        first = success[:, 0].reshape(p, s)                          # [P, S]: each policy tested once
+        cell = learned_cell(column, [first[:, j] for j in range(s)], ids, PAPER[1][name][column],
+                            replica_agreement=agreement, seconds_eval=round(time.perf_counter() - t0, 2),
+                            training=tr["record"])
+        return cell
+
+    # -- Tables II and III ------------------------------------------------------------------------------------
+    def multi_learned(self, name: str, table: int, column: str, contacts: bool, train_noise: bool) -> Cell:
+        from mjx_grasp import make_env
+        from train import evaluation
+
+        a = self.a
+        key = ("multi", name, contacts, train_noise)
+        if key not in self.trainings:
+            env = make_env((name,), contacts=contacts, pose_noise=train_noise, preset=a.preset,
+                           pregrasps=[self.pset(name)], num_envs=a.num_envs * a.seeds)
+            variant = _variant_name(contacts, train_noise)
+            run_dir = self.out / "runs" / "multi" / f"{name}-{variant}-{a.preset}-E{a.num_envs}-S{a.seeds}"
+            args = self._args_json(name, contacts, train_noise, a.num_envs, a.seeds, table="2/3")
+            self._train(key, env, a.seeds, run_dir, args, f"T{table} {name} {column}")
+        tr = self.trainings[key]
+        test_noise = TEST_NOISE[table]
+        t0 = time.perf_counter()
+        per_seed, ids = [], self.pset(name).split("test")
+        for s in range(a.seeds):
+            # The same evaluation key for every policy (common random numbers for the noisy Table III).
+            res = evaluation.evaluate_on_split(tr["state"], s, (name,), "test", contacts=contacts,
+                                               pose_noise=test_noise, preset=a.preset, seed=a.seed + s)[0]
+            per_seed.append(np.isin(ids, np.asarray(res.success_ids, np.int64)))
+        return learned_cell(column, per_seed, ids, PAPER[table][name][column], test_noise=test_noise,
+                            seconds_eval=round(time.perf_counter() - t0, 2), training=tr["record"])
+
+    # -- a whole table ------------------------------------------------------------------------------------------
+    def table(self, table: int) -> dict:
+        a = self.a
+        t0 = time.perf_counter()
+        print(f"\n{TITLES[table]}", flush=True)
+        rows = {}
+        for name in a.objects:
+            paper = PAPER[table][name]
+            ids = self.table1_ids(name) if table == 1 else self.pset(name).split("test")
+            cells = {"P>0.5": self.p_cell(name, ids, paper["P>0.5"]), "CT": self.ct_cell(name, ids, paper["CT"])}
+            for column, (contacts, train_noise) in LEARNED[table].items():
+                if table == 1:
+                    cells[column] = self.table1_learned(name, column, contacts, ids)
+                else:
+                    cells[column] = self.multi_learned(name, table, column, contacts, train_noise)
+                print(f"  {name} {column}: {cells[column].text()}", flush=True)
+            rows[name] = {"pregrasp_ids": [int(i) for i in ids], "cells": cells}
+        result = {"table": table, "title": TITLES[table], "rows": rows, "seconds": round(time.perf_counter() - t0, 1)}
+        result["verdicts"] = verdicts(table, rows)
+        write_table(self.out, table, result, self.settings())
+        return result
+
+    def settings(self) -> dict:
+        a = self.a
+        s = {k: v for k, v in vars(a).items() if k not in ("jax_cache",)}
+        s["device"] = _device()
+        s["git_commit"] = _git_commit()
+        import jax
+
+        s["jax"] = jax.__version__
+        try:
+            import mujoco
+
+            s["mujoco"] = mujoco.__version__
+        except Exception:
+            pass
+        from mjx_grasp import env as env_lib
+
+        cfg = env_lib.make_config(a.preset)
+        s["episode_steps"] = cfg.episode_steps
+        s["drop_duration_s"] = cfg.drop_duration
+        return s
+
+
+# ------------------------------------------------------------------------------------------------ verdicts
+
+
+def verdicts(table: int, rows: dict) -> dict:
+    """Each of the paper's claims, checked pairwise per object with our intervals (module doc)."""
+    claims: dict[str, list[tuple[str, str, str]]] = {"learned > CT": [], "contacts >= no contacts": []}
+    if table == 3:
+        claims["noise-trained >= noise-free-trained (tested under noise)"] = []
+    for name, row in rows.items():
+        c = row["cells"]
+        for col in LEARNED[table]:
+            claims["learned > CT"].append((name, col, "CT"))
+        if table in (1, 2):
+            claims["contacts >= no contacts"].append((name, "C", "-C"))
+        else:
+            claims["contacts >= no contacts"] += [(name, "C -N", "-C -N"), (name, "C N", "-C N")]
+            claims["noise-trained >= noise-free-trained (tested under noise)"] += [
+                (name, "-C N", "-C -N"), (name, "C N", "C -N")]
+        del c
+    out = {}
+    for claim, pairs in claims.items():
+        lines, counts = [], {"holds (resolved)": 0, "reversed (resolved)": 0, "not resolved": 0, "n/a": 0}
+        for name, x, y in pairs:
+            cx, cy = rows[name]["cells"][x], rows[name]["cells"][y]
+            v = compare(cx, cy)
+            counts[v] += 1
+            order = ">" if cx.pct > cy.pct else ("=" if cx.pct == cy.pct else "<")
+            lines.append({"object": name, "a": x, "b": y, "verdict": v,
+                          "text": f"{name}: {x} {cx.text()} {order} {y} {cy.text()}: {v}"})
+        n = len(pairs)
+        summary = (f"holds in {counts['holds (resolved)']}/{n}, reversed in {counts['reversed (resolved)']}/{n}, "
+                   f"not resolved in {counts['not resolved']}/{n}"
+                   + (f", n/a in {counts['n/a']}/{n}" if counts["n/a"] else ""))
+        out[claim] = {"summary": summary, "counts": counts, "pairs": lines}
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------- output
+
+
+def markdown(result: dict, settings: dict) -> str:
+    table = result["table"]
+    cols = columns(table)
+    head = ["object"] + [f"{c} {w}" for c in cols for w in ("ours", "paper")]
+    lines = [f"# {result['title']}", "",
+             _settings_line(table, settings), "",
+             "Ours: success % [95 % Wilson interval] (n trials; seeds when > 1: mean over seeds, interval pooled "
+             "over seed x pre-grasp trials). Paper: SPEC S1. Our objects and pre-grasps are generated, not the "
+             "paper's: compare the shape of the result, not absolute numbers.", "",
+             "| " + " | ".join(head) + " |", "| --- |" + " ---: |" * (len(head) - 1)]
+    notes = []
+    for name, row in result["rows"].items():
+        cells = []
+        for c in cols:
+            cell = row["cells"][c]
+            cells += [cell.text(), "" if cell.paper is None else f"{cell.paper:g}"]
+            if cell.note and cell.note not in notes:
+                notes.append(f"{name} {c}: {cell.note}")
+        lines.append("| " + " | ".join([name] + cells) + " |")
+    if notes:
+        lines += [""] + [f"- {n}" for n in notes]
+    if any(not row["cells"]["P>0.5"].available for row in result["rows"].values()):
+        lines += ["", "P>0.5 is n/a where the stored physics scores are NaN (not computed yet): "
+                      "`python -m mjx_grasp.baselines --compute-scores --objects ...` writes them."]
+    lines += ["", "## Verdict", ""]
+    for claim, v in result["verdicts"].items():
+        lines.append(f"- **{claim}**: {v['summary']}")
+        for p in v["pairs"]:
+            lines.append(f"  - {p['text']}")
+    lines += ["", "A difference whose intervals overlap is 'not resolved'.", "",
+              "## Trainings", "", "| training | runs | envs | iterations (this call) | wall s | first iteration s "
+              "(compile) | s / iteration after | device |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+    seen = set()
+    for row in result["rows"].values():
+        for c in cols:
+            tr = row["cells"][c].detail.get("training")
+            if tr and tr["run_dir"] not in seen:
+                seen.add(tr["run_dir"])
+                lines.append(f"| {tr['label']} (`{Path(tr['run_dir']).name}`) | {tr['num_runs']} | {tr['num_envs']} | "
+                             f"{tr['iterations']} ({tr['iterations_this_call']}) | {tr['wall_s']} | "
+                             f"{tr['first_iteration_s']} | {tr['mean_iteration_s_after_first']} | {tr['device']} |")
+    return "\n".join(lines) + "\n"
+
+
+def _settings_line(table: int, s: dict) -> str:
+    common = (f"Preset `{s['preset']}` ({s['episode_steps']} policy steps + 2 x {s['drop_duration_s']} s drop test), "
+              f"{s['iterations']} TRPO iterations (`{s['trpo_preset']}`"
+              + (f", max_kl {s['max_kl']}" if s.get("max_kl") else "") + f"), {s['seeds']} seed(s) from "
+              f"{s['seed']}, device {s['device']}"
+              + (", quick (CPU-sized) run" if s.get("quick") else ""))
+    if table == 1:
+        size = (f"{s['pregrasps']} pre-grasps per object from the {s['table1_split']} split x "
+                f"{s['envs_per_pregrasp']} envs per policy")
+    else:
+        size = f"{s['num_envs']} envs per policy, tested on every test pre-grasp" + (
+            " with pose noise" if table == 3 else "")
+    ct = ("CT action from the grid on " + ("all" if s.get("ct_max_train") is None else f"the first {s['ct_max_train']}")
+          + " train pre-grasps")
+    return f"{common}; {size}; {ct}."
+
+
+def csv_text(result: dict) -> str:
+    buf = io.StringIO()
+    fields = ["table", "object", "column", "pct", "ci95_low", "ci95_high", "k", "n", "seeds", "paper_pct", "note"]
+    w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
+    w.writeheader()
+    for name, row in result["rows"].items():
+        for c in columns(result["table"]):
+            d = row["cells"][c].as_dict()
+            w.writerow({"table": result["table"], "object": name, **{k: ("" if v is None else v) for k, v in d.items()}})
+    return buf.getvalue()
+
+
+def plot(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    table, rows = result["table"], result["rows"]
+    cols = columns(table)
+    names = list(rows)
+    width = 0.8 / len(cols)
+    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(names) * len(cols) / 4, 3.8))
+    x = np.arange(len(names))
+    for j, c in enumerate(cols):
+        xs = x - 0.4 + width * (j + 0.5)
+        vals = np.array([rows[n]["cells"][c].pct for n in names])
+        lo = np.array([rows[n]["cells"][c].ci[0] for n in names])
+        hi = np.array([rows[n]["cells"][c].ci[1] for n in names])
+        ok = np.isfinite(vals)
+        ax.bar(xs[ok], vals[ok], width, color=f"C{j}", label=c,
+               yerr=np.vstack([vals[ok] - lo[ok], hi[ok] - vals[ok]]), capsize=2, error_kw={"linewidth": 0.8})
+        for xi in xs[~ok]:
+            ax.text(xi, 1, "n/a", ha="center", va="bottom", fontsize=6, rotation=90)
+        paper = np.array([rows[n]["cells"][c].paper or np.nan for n in names], float)
+        ax.scatter(xs, paper, marker="_", s=120, color="k", zorder=3, label="paper" if j == 0 else None)
+    ax.set_xticks(x, names)
+    ax.set_ylim(0, 100)
+    ax.set_ylabel("success % (95 % Wilson interval)")
+    ax.set_title(result["title"].split(":")[0] + " (bars: ours; black marks: paper)", fontsize=9)
+    ax.legend(fontsize=7, ncol=min(len(cols) + 1, 4), loc="upper right")
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _jsonable(x):
+    if isinstance(x, Cell):
+        return x.as_dict()
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, Path):
+        return str(x)
+    return str(x)
+
+
+def write_table(out: Path, table: int, result: dict, settings: dict) -> dict[str, Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {ext: out / f"table{table}.{ext}" for ext in ("md", "csv", "json", "png")}
+    _write(paths["md"], markdown(result, settings))
+    _write(paths["csv"], csv_text(result))
+    _write(paths["json"], json.dumps({"settings": settings, **result}, indent=1, default=_jsonable) + "\n")
+    try:
+        plot(result, paths["png"])
+    except ImportError as e:
+        print(f"  no bar chart ({e})", flush=True)
+    return paths
+
+
+def print_summary(result: dict) -> None:
+    table = result["table"]
+    cols = columns(table)
+    print(f"\n{result['title']}")
+    print("  " + " | ".join(["object"] + list(cols)))
+    for name, row in result["rows"].items():
+        print("  " + " | ".join([name] + [f"{row['cells'][c].text()} (paper {row['cells'][c].paper:g})"
+                                           for c in cols]))
+    if any(not row["cells"]["P>0.5"].available for row in result["rows"].values()):
+        print("  P>0.5: n/a - the stored physics scores are NaN (not computed yet; python -m mjx_grasp.baselines "
+              "--compute-scores writes them)")
+    print(f"Verdict, Table {table} (95 % Wilson intervals; overlapping intervals = not resolved):")
+    for claim, v in result["verdicts"].items():
+        print(f"  {claim}: {v['summary']}")
+        for p in v["pairs"]:
+            print(f"    {p['text']}")
+
+
+# ------------------------------------------------------------------------------------------------------ main
+
+
+def main(argv: Sequence[str] | None = None) -> dict[int, dict]:
+    p = parser()
+    a = p.parse_args(argv)
+    import jax
+
+    if a.jax_cache:
+        jax.config.update("jax_compilation_cache_dir", a.jax_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    a = resolve(a, p)
+    if a.fast_compile:
+        jax.config.update("jax_disable_most_optimizations", True)
+    t0 = time.perf_counter()
+    print(f"tables {a.table} | objects {', '.join(a.objects)} | preset {a.preset} | {a.iterations} iterations | "
+          f"{a.seeds} seed(s) | device {_device()} | out {a.out}", flush=True)
+    runner = Runner(a)
+    results = {}
+    for t in a.table:
+        results[t] = runner.table(t)
+    for t in a.table:
+        print_summary(results[t])
+    print(f"\nwrote {', '.join(f'table{t}.md/csv/json/png' for t in a.table)} under {a.out} "
+          f"({time.perf_counter() - t0:.0f} s in all)", flush=True)
+    return results
+
+
+if __name__ == "__main__":
+    main()
