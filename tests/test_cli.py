@@ -14,7 +14,7 @@ TINY = ["--objects", "donut", "--preset", "tiny", "--num-envs", "4", "--no-progr
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
     out = tmp_path_factory.mktemp("full")
-    summary = cli.main(TINY + ["--iterations", "3", "--out", str(out)])
+    summary = cli.main(TINY + ["--iterations", "3", "--eval-max", "16", "--out", str(out)])
     return out, summary
 
 
@@ -29,7 +29,7 @@ def test_cli_writes_checkpoint_csv_plot_and_eval(uninterrupted):
     assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
     assert {"success", "episode_return", "kl", "env/reward/drop/last"} <= set(rows[0])
     (res,) = json.loads((out / "eval.json").read_text())
-    assert res["object"] == "donut" and res["n"] == 150  # every test pre-grasp, once
+    assert res["object"] == "donut" and res["n"] == 16  # the first 16 test pre-grasps, once each
     assert 0 <= res["ci95_low"] <= res["success_rate"] <= res["ci95_high"] <= 1
 
 

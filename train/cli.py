@@ -26,8 +26,10 @@ import jax
 import numpy as np
 
 # Defaults by backend: a CPU run is a demo that finishes in minutes on 2 cores; a GPU run is paper-sized.
-CPU_DEFAULTS = {"preset": "short", "num_envs": 32, "iterations": 20}
-GPU_DEFAULTS = {"preset": "paper", "num_envs": 4096, "iterations": 100}
+# On 2 CPU cores an MJX step of the drill scene costs ~3 ms a scene (benchmarks/RESULTS.md), so the CPU demo is
+# small and evaluates on the first 32 test pre-grasps only (said so in its output).
+CPU_DEFAULTS = {"preset": "short", "num_envs": 16, "iterations": 10, "eval_max": 32}
+GPU_DEFAULTS = {"preset": "paper", "num_envs": 4096, "iterations": 100, "eval_max": 0}
 
 
 def parser() -> argparse.ArgumentParser:
@@ -50,6 +52,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations-per-call", type=int, default=1, help="iterations fused into one jitted call")
     p.add_argument("--eval", action=argparse.BooleanOptionalAction, default=True,
                    help="evaluate on the test split at the end (default: on)")
+    p.add_argument("--eval-max", type=int, default=None,
+                   help="evaluate on the first N test pre-grasps per object only; 0 = all (CPU 32, GPU all)")
     p.add_argument("--no-progress", action="store_true", help="log lines instead of a progress bar")
     return p
 
@@ -81,6 +85,8 @@ def _resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Name
         p.error(f"unknown --preset {a.preset!r}: expected one of {', '.join(env_lib.PRESETS)}")
     if a.trpo_preset not in trpo.PRESETS:
         p.error(f"unknown --trpo-preset {a.trpo_preset!r}: expected one of {', '.join(trpo.PRESETS)}")
+    if a.eval_max < 0:
+        p.error("--eval-max must be >= 0")
     for name in ("num_envs", "iterations", "num_runs", "checkpoint_every", "iterations_per_call"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
@@ -225,12 +231,13 @@ def run(a: argparse.Namespace) -> dict:
         for k in range(a.num_runs):
             results += [dict(r.as_dict(), run=k) for r in evaluation.evaluate_on_split(
                 state, k, a.objects, "test", contacts=a.contacts, pose_noise=a.noise, preset=a.preset,
-                seed=a.seed)]
+                seed=a.seed, max_per_object=a.eval_max or None)]
         _write_atomic(out / "eval.json", json.dumps(results, indent=1))
         md = evaluation.markdown([evaluation.SplitResult(r["object"], "test", r["n"], r["successes"], ())
                                   for r in results])
         _write_atomic(out / "eval.md", md + "\n")
-        print("\nTest split (deterministic policy, one episode per pre-grasp):\n" + md, flush=True)
+        subset = f" (first {a.eval_max} test pre-grasps per object only)" if a.eval_max else ""
+        print(f"\nTest split{subset} (deterministic policy, one episode per pre-grasp):\n" + md, flush=True)
         summary["test"] = results
     _write_atomic(out / "summary.json", json.dumps(summary, indent=1))
     print(f"trained in {train_s:.0f} s; outputs in {out}", flush=True)

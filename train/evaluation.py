@@ -40,10 +40,14 @@ class SplitResult:
 
 
 def split_env(objects: Sequence[str], split: str, contacts: bool, pose_noise: bool, preset: str,
-              pad: int = 16, **overrides) -> tuple[env_lib.GraspEnv, list[np.ndarray]]:
-    """An env whose scenes start at every pre-grasp of ``split`` of each object (one sub-batch per object)."""
+              pad: int = 16, max_per_object: int | None = None,
+              **overrides) -> tuple[env_lib.GraspEnv, list[np.ndarray]]:
+    """An env whose scenes start at every pre-grasp of ``split`` of each object (one sub-batch per object).
+
+    ``max_per_object`` keeps only the first N of each object's split (CPU demos; reported as such).
+    """
     sets = [pregrasps_lib.load(n) for n in objects]
-    ids = [s.split(split) for s in sets]
+    ids = [s.split(split)[:max_per_object] for s in sets]
     if any(len(i) == 0 for i in ids):
         raise ValueError(f"an object has no pre-grasps in split {split!r}")
     m = -(-max(len(i) for i in ids) // pad) * pad
@@ -55,9 +59,9 @@ def split_env(objects: Sequence[str], split: str, contacts: bool, pose_noise: bo
 
 def evaluate_on_split(state: trpo.TrainState, run: int, objects: Sequence[str], split: str = "test", *,
                       contacts: bool, pose_noise: bool, preset: str, seed: int = 0,
-                      **overrides) -> list[SplitResult]:
-    """Success of run ``run``'s policy on every pre-grasp of ``split``, per object."""
-    env, ids = split_env(objects, split, contacts, pose_noise, preset, **overrides)
+                      max_per_object: int | None = None, **overrides) -> list[SplitResult]:
+    """Success of run ``run``'s policy on every pre-grasp of ``split`` (or its first ``max_per_object``)."""
+    env, ids = split_env(objects, split, contacts, pose_noise, preset, max_per_object=max_per_object, **overrides)
     one = trpo.select_run(state, run)
     out = trpo.evaluate(env, one, key=jax.random.PRNGKey(seed), deterministic=True)
     success = np.asarray(out["success"]).reshape(len(objects), -1)

@@ -51,7 +51,9 @@ continues where it stopped, and a finished one is reused without training.
 Sizes. Defaults are the paper's, for a GPU: ``--preset paper``; Tables II/III ``--num-envs 4096`` envs per policy,
 ``--iterations 100``; Table I ``--pregrasps 100 --envs-per-pregrasp 32``, ``--iterations 100``. ``--quick`` is the
 same code path at CPU size: preset ``tiny``, object ``donut`` unless given, 8 envs per policy, 2 pre-grasps x 4
-envs for Table I, 2 iterations, CT grid on the first 4 train pre-grasps, XLA's fast-compile mode
+envs for Table I, 2 iterations, CT grid on the first 4 train pre-grasps, Tables II/III on the first 16 test
+pre-grasps (``--max-test``: the same evaluation steps on a subset; P>0.5 and CT then use the same subset), XLA's
+fast-compile mode
 (``jax_disable_most_optimizations``: about half the compile time of each env program on CPU, slower steps,
 which is the right trade for tiny runs); explicit flags override any of these.
 """
@@ -133,13 +135,14 @@ class Sizes:
     pregrasps: int           # Table I: P
     envs_per_pregrasp: int   # Table I: M
     ct_max_train: int | None  # CT grid on the first K train pre-grasps (None: all)
+    max_test: int | None      # Tables II/III: only the first K test pre-grasps (None: all, the paper's protocol)
     fast_compile: bool
 
 
 FULL = Sizes(preset="paper", objects=("drill",), iterations=100, num_envs=4096, pregrasps=100,
-             envs_per_pregrasp=32, ct_max_train=None, fast_compile=False)
+             envs_per_pregrasp=32, ct_max_train=None, max_test=None, fast_compile=False)
 QUICK = Sizes(preset="tiny", objects=("donut",), iterations=2, num_envs=8, pregrasps=2, envs_per_pregrasp=4,
-              ct_max_train=4, fast_compile=True)
+              ct_max_train=4, max_test=16, fast_compile=True)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -164,6 +167,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--max-kl", type=float, default=None, help="override TRPO's max_kl")
     p.add_argument("--ct-max-train", type=int, default=None,
                    help="CT grid search on the first K train pre-grasps only (default all; quick 4)")
+    p.add_argument("--max-test", type=int, default=None,
+                   help="Tables II/III: evaluate on the first K test pre-grasps only (default all; quick 16)")
     p.add_argument("--ct-batch", type=int, default=4096, help="most scenes in one CT rollout")
     p.add_argument("--checkpoint-every", type=int, default=10)
     p.add_argument("--iterations-per-call", type=int, default=1, help="TRPO iterations fused into one jitted call")
@@ -198,8 +203,9 @@ def resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Names
                  "iterations_per_call", "ct_batch"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
-    if a.ct_max_train is not None and a.ct_max_train < 1:
-        p.error("--ct-max-train must be >= 1")
+    for name in ("ct_max_train", "max_test"):
+        if getattr(a, name) is not None and getattr(a, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1")
     if a.max_kl is not None and not a.max_kl > 0:
         p.error("--max-kl must be > 0")
     if a.out is None:
@@ -490,7 +496,6 @@ class Runner:
     # -- Tables II and III ------------------------------------------------------------------------------------
     def multi_learned(self, name: str, table: int, column: str, contacts: bool, train_noise: bool) -> Cell:
         from mjx_grasp import make_env
-        from train import evaluation
 
         a = self.a
         key = ("multi", name, contacts, train_noise)
@@ -504,14 +509,42 @@ class Runner:
         tr = self.trainings[key]
         test_noise = TEST_NOISE[table]
         t0 = time.perf_counter()
-        per_seed, ids = [], self.pset(name).split("test")
+        ids = self.test_ids(name)
+        per_seed = []
         for s in range(a.seeds):
             # The same evaluation key for every policy (common random numbers for the noisy Table III).
-            res = evaluation.evaluate_on_split(tr["state"], s, (name,), "test", contacts=contacts,
-                                               pose_noise=test_noise, preset=a.preset, seed=a.seed + s)[0]
-            per_seed.append(np.isin(ids, np.asarray(res.success_ids, np.int64)))
+            per_seed.append(self.evaluate_split(tr["state"], s, name, ids, contacts, test_noise, a.seed + s))
         return learned_cell(column, per_seed, ids, PAPER[table][name][column], test_noise=test_noise,
                             seconds_eval=round(time.perf_counter() - t0, 2), training=tr["record"])
+
+    def test_ids(self, name: str) -> np.ndarray:
+        ids = self.pset(name).split("test")
+        return ids if self.a.max_test is None else ids[: self.a.max_test]
+
+    def evaluate_split(self, state, run: int, name: str, ids: np.ndarray, contacts: bool, noise: bool,
+                       seed: int) -> np.ndarray:
+        """Success [len(ids)] of run ``run``'s deterministic policy, once from every pre-grasp ``ids``.
+
+        The whole test split goes through `evaluation.evaluate_on_split`; a ``--max-test`` subset through the
+        same steps (an env of the ids padded to a multiple of 16 by repetition, `trpo.evaluate`, the first
+        len(ids) scenes counted).
+        """
+        import jax
+
+        from mjx_grasp import make_env
+        from train import evaluation, trpo
+
+        a = self.a
+        if self.a.max_test is None:
+            res = evaluation.evaluate_on_split(state, run, (name,), "test", contacts=contacts, pose_noise=noise,
+                                               preset=a.preset, seed=seed)[0]
+            return np.isin(ids, np.asarray(res.success_ids, np.int64))
+        pad = 16
+        padded = np.resize(ids, -(-len(ids) // pad) * pad)
+        env = make_env((name,), contacts=contacts, pose_noise=noise, preset=a.preset, pregrasps=[self.pset(name)],
+                       pregrasp_ids=[padded], num_envs=len(padded))
+        out = trpo.evaluate(env, trpo.select_run(state, run), key=jax.random.PRNGKey(seed), deterministic=True)
+        return np.asarray(out["success"])[0, : len(ids)] > 0.5
 
     # -- a whole table ------------------------------------------------------------------------------------------
     def table(self, table: int) -> dict:
@@ -521,7 +554,7 @@ class Runner:
         rows = {}
         for name in a.objects:
             paper = PAPER[table][name]
-            ids = self.table1_ids(name) if table == 1 else self.pset(name).split("test")
+            ids = self.table1_ids(name) if table == 1 else self.test_ids(name)
             cells = {"P>0.5": self.p_cell(name, ids, paper["P>0.5"]), "CT": self.ct_cell(name, ids, paper["CT"])}
             for column, (contacts, train_noise) in LEARNED[table].items():
                 if table == 1:
@@ -651,7 +684,8 @@ def _settings_line(table: int, s: dict) -> str:
         size = (f"{s['pregrasps']} pre-grasps per object from the {s['table1_split']} split x "
                 f"{s['envs_per_pregrasp']} envs per policy")
     else:
-        size = f"{s['num_envs']} envs per policy, tested on every test pre-grasp" + (
+        which = "every test pre-grasp" if s.get("max_test") is None else f"the first {s['max_test']} test pre-grasps"
+        size = f"{s['num_envs']} envs per policy, tested once on {which}" + (
             " with pose noise" if table == 3 else "")
     ct = ("CT action from the grid on " + ("all" if s.get("ct_max_train") is None else f"the first {s['ct_max_train']}")
           + " train pre-grasps")

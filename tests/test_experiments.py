@@ -1,0 +1,149 @@
+"""train.experiments: table bookkeeping (fast, synthetic) and ``--table 1 2 3 --quick`` end to end on CPU (slow).
+
+The end-to-end run is one subprocess shared by the table tests (module fixture): the CLI as a user runs it, its
+XLA fast-compile mode kept out of the pytest process, the trainings of Table II reused by Table III's -N
+columns, and every compiled program cached in the repository's persistent cache (conftest.py) for the next run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from train import experiments as ex
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# ------------------------------------------------------------------------------------------ bookkeeping
+
+
+def _cell(column: str, k: int, n: int, seeds: int = 1, paper: float | None = 50.0) -> ex.Cell:
+    return ex.Cell(column, k=k * seeds, n=n * seeds, per_seed=[(k, n)] * seeds, paper=paper)
+
+
+def test_cell_mean_over_seeds_and_pooled_interval():
+    c = ex.learned_cell("C", [np.array([1, 1, 0, 0], bool), np.array([1, 0, 0, 0], bool)], np.arange(10, 14), 56.3)
+    assert (c.k, c.n, c.seeds) == (3, 8, 2)
+    assert c.pct == pytest.approx(100 * (0.5 + 0.25) / 2)
+    lo, hi = c.ci
+    assert 0 <= lo < c.pct < hi <= 100
+    assert c.detail["held_ids_per_seed"] == [[10, 11], [10]]
+    assert "2 seeds" in c.text() and "n=8" in c.text()
+    empty = ex.Cell("P>0.5", paper=37.0)
+    assert empty.text() == "n/a" and math.isnan(empty.pct) and not empty.available
+
+
+def test_compare_says_resolved_only_for_disjoint_intervals():
+    assert ex.compare(_cell("C", 90, 100), _cell("CT", 10, 100)) == "holds (resolved)"
+    assert ex.compare(_cell("C", 10, 100), _cell("CT", 90, 100)) == "reversed (resolved)"
+    assert ex.compare(_cell("C", 6, 10), _cell("CT", 4, 10)) == "not resolved"
+    assert ex.compare(_cell("C", 6, 10), ex.Cell("P>0.5")) == "n/a"
+
+
+def _synthetic(table: int) -> dict:
+    rows = {}
+    for o, name in enumerate(("donut", "drill")):
+        cells = {"P>0.5": ex.Cell("P>0.5", paper=ex.PAPER[table][name]["P>0.5"], note="no scores"),
+                 "CT": _cell("CT", 10 + o, 40, paper=ex.PAPER[table][name]["CT"])}
+        for j, col in enumerate(ex.LEARNED[table]):
+            cells[col] = _cell(col, 20 + 5 * j, 40, seeds=2, paper=ex.PAPER[table][name][col])
+        rows[name] = {"pregrasp_ids": list(range(40)), "cells": cells}
+    result = {"table": table, "title": ex.TITLES[table], "rows": rows, "seconds": 1.0}
+    result["verdicts"] = ex.verdicts(table, rows)
+    return result
+
+
+@pytest.mark.parametrize("table", [1, 2, 3])
+def test_outputs_of_a_synthetic_table(tmp_path, table):
+    result = _synthetic(table)
+    settings = {"preset": "tiny", "episode_steps": 8, "drop_duration_s": 0.1, "iterations": 2, "trpo_preset": "baselines",
+                "max_kl": None, "seeds": 2, "seed": 0, "device": "cpu", "quick": True, "pregrasps": 2,
+                "envs_per_pregrasp": 4, "table1_split": "test", "num_envs": 8, "ct_max_train": 4, "max_test": 16}
+    paths = ex.write_table(tmp_path, table, result, settings)
+    assert all(p.stat().st_size > 0 for p in paths.values())
+    assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = list(csv.DictReader(paths["csv"].open()))
+    assert len(rows) == 2 * len(ex.columns(table))
+    assert [r["column"] for r in rows[: len(ex.columns(table))]] == list(ex.columns(table))
+    md = paths["md"].read_text()
+    assert "| object |" in md and "n/a" in md and "## Verdict" in md
+    data = json.loads(paths["json"].read_text())
+    assert set(data["rows"]["drill"]["cells"]) == set(ex.columns(table))
+    claims = set(result["verdicts"])
+    assert {"learned > CT", "contacts >= no contacts"} <= claims
+    assert (table == 3) == any("noise" in c for c in claims)
+    # 2 objects x learned columns against CT; contacts pairs: 1 per object (I, II) or 2 (III).
+    assert len(result["verdicts"]["learned > CT"]["pairs"]) == 2 * len(ex.LEARNED[table])
+    assert len(result["verdicts"]["contacts >= no contacts"]["pairs"]) == 2 * (2 if table == 3 else 1)
+
+
+def test_paper_numbers_are_spec_s1():
+    assert ex.PAPER[1]["donut"] == {"P>0.5": 37, "CT": 57, "-C": 81, "C": 91}
+    assert ex.PAPER[2]["drill"]["C"] == 25.6 and ex.PAPER[3]["tape"]["C N"] == 44.4
+    for t in (1, 2, 3):
+        assert set(ex.PAPER[t]) == {"donut", "bottle", "hammer", "drill", "tape"}
+        assert all(tuple(v) == ex.columns(t) for v in ex.PAPER[t].values())
+
+
+# ------------------------------------------------------------------------------------------- end to end
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("experiments")
+    cmd = [sys.executable, "-m", "train.experiments", "--table", "1", "2", "3", "--quick", "--out", str(out)]
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, f"{' '.join(cmd)} failed:\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}"
+    return out, r.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("table", [1, 2, 3])
+def test_quick_table_end_to_end(quick_run, table):
+    out, stdout = quick_run
+    for ext in ("md", "csv", "json", "png"):
+        assert (out / f"table{table}.{ext}").stat().st_size > 0
+    assert f"Verdict, Table {table}" in stdout
+    data = json.loads((out / f"table{table}.json").read_text())
+    assert list(data["rows"]) == ["donut"]
+    cells = data["rows"]["donut"]["cells"]
+    assert list(cells) == list(ex.columns(table))
+    n_expected = ex.QUICK.pregrasps if table == 1 else ex.QUICK.max_test
+    assert len(data["rows"]["donut"]["pregrasp_ids"]) == n_expected
+    for col, c in cells.items():
+        assert c["paper_pct"] == ex.PAPER[table]["donut"][col]
+        if c["n"] == 0:  # P>0.5 before the physics scores are computed
+            assert col == "P>0.5" and c["pct"] is None and "physics score" in c["note"]
+            continue
+        assert c["n"] == n_expected and 0 <= c["k"] <= c["n"]
+        assert 0.0 <= c["ci95_low"] <= c["pct"] <= c["ci95_high"] <= 100.0
+        if col not in ex.BASELINE_COLUMNS:
+            assert c["seeds"] == 1
+            assert c["training"]["iterations"] == ex.QUICK.iterations and c["training"]["wall_s"] > 0
+    if table == 1:
+        assert cells["C"]["replica_agreement"] == 1.0
+        assert cells["C"]["training"]["num_runs"] == ex.QUICK.pregrasps
+        assert cells["C"]["training"]["num_envs"] == ex.QUICK.pregrasps * ex.QUICK.envs_per_pregrasp
+    if table == 3:  # the -N policies are Table II's, trained once
+        t2 = json.loads((out / "table2.json").read_text())["rows"]["donut"]["cells"]
+        assert cells["C -N"]["training"]["run_dir"] == t2["C"]["training"]["run_dir"]
+        assert cells["C -N"]["test_noise"] and not t2["C"]["test_noise"]
+    rows = list(csv.DictReader((out / f"table{table}.csv").open()))
+    assert [r["column"] for r in rows] == list(ex.columns(table))
+    md = (out / f"table{table}.md").read_text()
+    assert "| donut |" in md and "paper" in md
+    assert data["settings"]["device"].startswith("cpu") and data["settings"]["preset"] == "tiny"
+    # Every training folder can be loaded by train.render.
+    for c in cells.values():
+        if "training" in c:
+            run_dir = Path(c["training"]["run_dir"])
+            assert json.loads((run_dir / "args.json").read_text())["objects"] == ["donut"]
+            assert any((run_dir / "checkpoints").glob("ckpt_*.msgpack"))

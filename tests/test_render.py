@@ -1,0 +1,113 @@
+"""train.render on CPU: a GIF (and an MP4 where imageio-ffmpeg is installed) with the expected frame count.
+
+Rendering needs an offscreen OpenGL backend, chosen before mujoco is imported, so every render runs in a
+subprocess with MUJOCO_GL set to the backend found by `render.gl_backend` (Mesa's EGL or OSMesa on CPU; see
+the module doc of train/render.py for the install line). The policy test renders a checkpoint written here
+without training (a freshly initialised policy): loading, the MJX rollout, the C MuJoCo drop test and the
+arrows are the same for any weights.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from train import render
+
+REPO = Path(__file__).resolve().parents[1]
+TINY_T, TINY_DROP = 8, 10  # mjx_grasp.env PRESETS["tiny"]: 8 policy steps, drop test 2 x 0.1 s / 10 ms
+
+
+@pytest.fixture(scope="module")
+def gl() -> str:
+    backend = os.environ.get("MUJOCO_GL") or render.gl_backend()
+    if backend is None or not render.gl_works(backend):
+        pytest.skip("no offscreen OpenGL backend can be initialised (tried MUJOCO_GL=egl and osmesa); on a CPU "
+                    "machine: apt-get install -y libosmesa6")
+    return backend
+
+
+def _render(gl: str, *args: str) -> dict:
+    env = dict(os.environ, MUJOCO_GL=gl, PYOPENGL_PLATFORM=gl)
+    cmd = [sys.executable, "-m", "train.render", *args]
+    r = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, f"{' '.join(cmd)} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    out = Path(args[args.index("--out") + 1])
+    return json.loads(out.with_name(out.name + ".json").read_text())
+
+
+def _gif_frames(path: Path) -> list[np.ndarray]:
+    from PIL import Image, ImageSequence
+
+    with Image.open(path) as im:
+        return [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(im)]
+
+
+def test_frame_count_rule():
+    assert render.expected_frames(TINY_T, TINY_DROP) == 1 + TINY_T + 2 * TINY_DROP == 29
+    assert render.expected_frames(TINY_T, TINY_DROP, stride=2) == 15       # 0, 2, ..., 28
+    assert render.expected_frames(TINY_T, TINY_DROP, stride=4) == 9        # 0, 4, ..., 28
+    assert render.expected_frames(TINY_T, TINY_DROP, stride=5) == 7        # 0, 5, ..., 25 and the last, 28
+    assert render.expected_frames(1000, 50) == 1101
+
+
+@pytest.mark.slow
+def test_ct_gif_has_every_frame(gl, tmp_path):
+    out = tmp_path / "ct.gif"
+    info = _render(gl, "--policy", "ct", "--object", "donut", "--preset", "tiny", "--pregrasp", "0",
+                   "--width", "160", "--height", "120", "--out", str(out))
+    frames = _gif_frames(out)
+    assert len(frames) == info["frames"] == render.expected_frames(TINY_T, TINY_DROP) == 29
+    assert frames[0].shape == (120, 160, 3)
+    assert all(f.std() > 1 for f in frames)                      # not blank
+    assert not np.array_equal(frames[1], frames[-1])              # the scene moves
+    assert info["policy"] == "ct" and info["states"] == 29 and isinstance(info["env_success"], bool)
+    assert 0.0 <= info["c_resim_drop_displacement_m"] < 10.0
+
+
+@pytest.fixture(scope="module")
+def fresh_checkpoint(tmp_path_factory) -> Path:
+    """A train.cli-style run folder holding an untrained 44-D policy (no env, no training needed)."""
+    from train import checkpoint as ckpt
+    from train import trpo
+
+    run_dir = tmp_path_factory.mktemp("run")
+    shape = SimpleNamespace(num_envs=2, observation_size=44, action_size=4, episode_length=TINY_T)
+    config = trpo.TRPOConfig()
+    state = trpo.init_state(shape, config, num_runs=2, seed=3)
+    ckpt.save(run_dir / "checkpoints", 0, state, trpo._meta(shape, config, 2, 3), {})
+    (run_dir / "args.json").write_text(json.dumps({"objects": ["donut"], "contacts": True, "noise": False,
+                                                   "preset": "tiny"}))
+    return run_dir
+
+
+@pytest.mark.slow
+def test_policy_from_checkpoint_with_stride(gl, fresh_checkpoint, tmp_path):
+    out = tmp_path / "policy.gif"
+    info = _render(gl, "--checkpoint", str(fresh_checkpoint), "--run", "1", "--pregrasp", "2", "--stride", "2",
+                   "--width", "160", "--height", "120", "--out", str(out))
+    assert len(_gif_frames(out)) == info["frames"] == render.expected_frames(TINY_T, TINY_DROP, stride=2) == 15
+    assert info["policy"] == "trpo" and info["run"] == 1 and info["contacts"] and info["preset"] == "tiny"
+    assert info["object"] == "donut" and info["pregrasp_index"].startswith("test #2")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("imageio_ffmpeg") is None,
+                    reason="MP4 needs imageio + imageio-ffmpeg (pip install -e '.[render]'); GIF is tested above")
+def test_ct_mp4(gl, tmp_path):
+    import imageio.v2 as imageio
+
+    out = tmp_path / "ct.mp4"
+    info = _render(gl, "--policy", "ct", "--object", "donut", "--preset", "tiny", "--width", "160", "--height",
+                   "120", "--out", str(out))
+    with imageio.get_reader(out) as r:
+        n = sum(1 for _ in r)
+    assert n == info["frames"] == 29 and out.stat().st_size > 1000
