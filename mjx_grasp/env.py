@@ -26,6 +26,9 @@ position relative to the palm site (3, m) and orientation (4, quaternion w, x, y
 velocity (6, m/s, rad/s), and with ``contacts`` the 9 x 3 link forces (N): 17-D or 44-D. With ``pose_noise``
 the observed pose is perturbed each step (noise.py); the reward uses the true pose.
 
+After the last step, ``pipeline_state`` holds each scene as it is at the end of the drop test (observations,
+reward terms and metrics of that step are taken right after the policy's control step, before the test).
+
 Failure handling: a scene whose physics returns a non-finite state, or joint/object speeds above
 ``max_speed``, is rolled back to its last good state, frozen there for the rest of the episode, flagged in
 ``metrics["unstable"]``, gets zero reward from then on and fails the drop test. Other scenes are unaffected.
@@ -263,6 +266,7 @@ class GraspEnv:
         terms = reward_lib.terms(state.info["grasp"], q["grasp"], a, q["obj_vel"], drop_success)
         reward, parts = reward_lib.weighted(cfg.reward, terms)
         reward = jnp.where(unstable, 0.0, reward)
+        parts = {k: jnp.where(unstable, 0.0, v) for k, v in parts.items()}  # logged terms add up to the reward
         metrics = {
             **parts,
             "success": drop_success.astype(jnp.float32),

@@ -113,7 +113,10 @@ def index(m: mujoco.MjModel) -> SceneIndex:
     obj_joint = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{OBJECT_BODY}_free")
     geom_link = -np.ones(m.ngeom, np.int32)
     for k, name in enumerate(hand_lib.SENSING_LINKS):
-        geom_link[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)] = k
+        g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+        if g < 0:
+            raise ValueError(f"sensing-link geom {name!r} missing from the scene")
+        geom_link[g] = k
     hand_joints = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt) if j != obj_joint]
     return SceneIndex(
         object_body=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY),

@@ -52,6 +52,7 @@ def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
     (["--iterations", "-1"], "--iterations must be >= 1"),
     (["--preset", "huge"], "unknown --preset"),
     (["--objects", "donut", "drill", "--num-envs", "3"], "multiple of the number of objects"),
+    (["--objects", "donut", "drill", "--num-runs", "2"], "--num-runs > 1 needs a single object"),
 ])
 def test_bad_flags_fail_fast(argv, message, capsys):
     with pytest.raises(SystemExit) as e:

@@ -39,8 +39,8 @@ def parser() -> argparse.ArgumentParser:
                    help="observe the 27-D link forces (default: on)")
     p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=False,
                    help="noisy object pose in the observation (default: off)")
-    p.add_argument("--num-envs", type=int, default=None, help="parallel episodes per run (CPU 32, GPU 4096)")
-    p.add_argument("--iterations", type=int, default=None, help="total TRPO iterations (CPU 20, GPU 100)")
+    p.add_argument("--num-envs", type=int, default=None, help="parallel episodes per run (CPU 16, GPU 4096)")
+    p.add_argument("--iterations", type=int, default=None, help="total TRPO iterations (CPU 10, GPU 100)")
     p.add_argument("--preset", default=None, help="env preset: paper, short, tiny (CPU: short, GPU: paper)")
     p.add_argument("--trpo-preset", default="baselines", help="TRPO preset (train.trpo.PRESETS)")
     p.add_argument("--max-kl", type=float, default=None, help="override TRPO's max_kl")
@@ -65,11 +65,15 @@ def _resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Name
         saved = Path(a.resume) / "args.json"
         if not saved.exists():
             p.error(f"--resume {a.resume}: no args.json there (not a training output directory)")
-        keep_iters = a.iterations
+        # The saved flags define the run; these only steer this invocation and may be given anew.
+        steering = {k: getattr(a, k) for k in ("iterations", "eval", "eval_max", "checkpoint_every",
+                                                 "iterations_per_call", "no_progress")}
+        defaults = vars(p.parse_args([]))
         a = argparse.Namespace(**{**vars(a), **json.loads(saved.read_text()), "resume": a.resume})
         a.out = a.resume
-        if keep_iters is not None:
-            a.iterations = keep_iters
+        for k, v in steering.items():
+            if v is not None and v != defaults.get(k):
+                setattr(a, k, v)
     defaults = GPU_DEFAULTS if jax.default_backend() == "gpu" else CPU_DEFAULTS
     for k, v in defaults.items():
         if getattr(a, k) is None:
@@ -90,6 +94,9 @@ def _resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Name
     for name in ("num_envs", "iterations", "num_runs", "checkpoint_every", "iterations_per_call"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+    if a.num_runs > 1 and len(a.objects) > 1:
+        # The env lays its batch out by object, TRPO by run: run k would see only some objects.
+        p.error("--num-runs > 1 needs a single object (train several objects one run at a time)")
     if a.num_envs % len(a.objects):
         p.error(f"--num-envs {a.num_envs} must be a multiple of the number of objects ({len(a.objects)})")
     if a.max_kl is not None and not a.max_kl > 0:
@@ -227,11 +234,12 @@ def run(a: argparse.Namespace) -> dict:
         summary["final_train_success"] = float(np.mean(history["success"][-1])) if "success" in history else None
         summary["first_train_success"] = float(np.mean(history["success"][0])) if "success" in history else None
     if a.eval:
+        eval_env, eval_ids = evaluation.split_env(a.objects, "test", a.contacts, a.noise, a.preset,
+                                                  max_per_object=a.eval_max or None)
         results = []
-        for k in range(a.num_runs):
-            results += [dict(r.as_dict(), run=k) for r in evaluation.evaluate_on_split(
-                state, k, a.objects, "test", contacts=a.contacts, pose_noise=a.noise, preset=a.preset,
-                seed=a.seed, max_per_object=a.eval_max or None)]
+        for k in range(a.num_runs):  # one env, one compile, for every run
+            results += [dict(r.as_dict(), run=k) for r in evaluation.evaluate_on_env(
+                eval_env, eval_ids, state, k, a.objects, "test", seed=a.seed)]
         _write_atomic(out / "eval.json", json.dumps(results, indent=1))
         md = evaluation.markdown([evaluation.SplitResult(r["object"], "test", r["n"], r["successes"], ())
                                   for r in results])

@@ -62,6 +62,12 @@ def evaluate_on_split(state: trpo.TrainState, run: int, objects: Sequence[str], 
                       max_per_object: int | None = None, **overrides) -> list[SplitResult]:
     """Success of run ``run``'s policy on every pre-grasp of ``split`` (or its first ``max_per_object``)."""
     env, ids = split_env(objects, split, contacts, pose_noise, preset, max_per_object=max_per_object, **overrides)
+    return evaluate_on_env(env, ids, state, run, objects, split, seed=seed)
+
+
+def evaluate_on_env(env: env_lib.GraspEnv, ids: Sequence[np.ndarray], state: trpo.TrainState, run: int,
+                    objects: Sequence[str], split: str, seed: int = 0) -> list[SplitResult]:
+    """As ``evaluate_on_split`` on an env made by ``split_env`` (reuse it across runs: one compile)."""
     one = trpo.select_run(state, run)
     out = trpo.evaluate(env, one, key=jax.random.PRNGKey(seed), deterministic=True)
     success = np.asarray(out["success"]).reshape(len(objects), -1)
