@@ -96,10 +96,17 @@ def test_paper_numbers_are_spec_s1():
 # ------------------------------------------------------------------------------------------- end to end
 
 
+# Every table's code path, with contacts only: each learned column is one more compiled training and
+# evaluation (about 30-40 s each on 2 cores); the no-contacts columns differ only in the observation size.
+# Table III's "C -N" is Table II's "C" policy, evaluated under noise.
+COLUMNS = ("C", "C -N", "C N")
+
+
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("experiments")
-    cmd = [sys.executable, "-m", "train.experiments", "--table", "1", "2", "3", "--quick", "--out", str(out)]
+    cmd = [sys.executable, "-m", "train.experiments", "--table", "1", "2", "3", "--quick", "--out", str(out),
+           "--columns", *COLUMNS]
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, f"{' '.join(cmd)} failed:\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}"
     return out, r.stdout
@@ -120,6 +127,9 @@ def test_quick_table_end_to_end(quick_run, table):
     assert len(data["rows"]["donut"]["pregrasp_ids"]) == n_expected
     for col, c in cells.items():
         assert c["paper_pct"] == ex.PAPER[table]["donut"][col]
+        if col not in ex.BASELINE_COLUMNS and col not in COLUMNS:
+            assert c["skipped"] and c["n"] == 0 and "not run" in c["note"]
+            continue
         if c["n"] == 0:  # P>0.5 before the physics scores are computed
             assert col == "P>0.5" and c["pct"] is None and "physics score" in c["note"]
             continue
@@ -128,6 +138,10 @@ def test_quick_table_end_to_end(quick_run, table):
         if col not in ex.BASELINE_COLUMNS:
             assert c["seeds"] == 1
             assert c["training"]["iterations"] == ex.QUICK.iterations and c["training"]["wall_s"] > 0
+    verdicts = data["verdicts"]
+    assert all(p["verdict"] == "n/a" for p in verdicts["contacts >= no contacts"]["pairs"])   # -C not run
+    assert {p["verdict"] for p in verdicts["learned > CT"]["pairs"]} <= {
+        "holds (resolved)", "reversed (resolved)", "not resolved", "n/a"}
     if table == 1:
         assert cells["C"]["replica_agreement"] == 1.0
         assert cells["C"]["training"]["num_runs"] == ex.QUICK.pregrasps

@@ -23,6 +23,8 @@ import pytest
 from train import render
 
 REPO = Path(__file__).resolve().parents[1]
+# subprocess after jax started its threads here (fixture below): fork is followed by exec at once, so harmless.
+pytestmark = pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")
 TINY_T, TINY_DROP = 8, 10  # mjx_grasp.env PRESETS["tiny"]: 8 policy steps, drop test 2 x 0.1 s / 10 ms
 
 
@@ -54,7 +56,7 @@ def _gif_frames(path: Path) -> list[np.ndarray]:
 def test_frame_count_rule():
     assert render.expected_frames(TINY_T, TINY_DROP) == 1 + TINY_T + 2 * TINY_DROP == 29
     assert render.expected_frames(TINY_T, TINY_DROP, stride=2) == 15       # 0, 2, ..., 28
-    assert render.expected_frames(TINY_T, TINY_DROP, stride=4) == 9        # 0, 4, ..., 28
+    assert render.expected_frames(TINY_T, TINY_DROP, stride=4) == 8        # 0, 4, ..., 28
     assert render.expected_frames(TINY_T, TINY_DROP, stride=5) == 7        # 0, 5, ..., 25 and the last, 28
     assert render.expected_frames(1000, 50) == 1101
 

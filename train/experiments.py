@@ -16,8 +16,9 @@ Tables (success % of stable grasps, every cell with its 95 % Wilson interval, n 
   (``replica_agreement``: 1.0 on CPU; MJX on a GPU may differ in round-off). Columns: P>0.5, CT, no contacts,
   contacts.
 - Table II, single object multiple pre-grasps: one policy per object (per seed), trained on the train split
-  (every episode starts at train pre-grasps drawn uniformly), tested once on every test pre-grasp with
-  `evaluation.evaluate_on_split` (deterministic). Columns: P>0.5, CT (both on the test split), -C, C.
+  (every episode starts at train pre-grasps drawn uniformly), tested once on every test pre-grasp as
+  `evaluation.evaluate_on_split` does it (its env, deterministic policy; the env is built once and reused by
+  every policy and seed, so that the evaluation compiles once: `Runner.evaluate_split`). Columns: P>0.5, CT (both on the test split), -C, C.
 - Table III, as II but tested with pose noise (the same noise keys for every policy: common random numbers);
   four policies: {-C, C} x trained without (-N) / with (N) noise. The -N policies are Table II's policies (when
   both tables run in one invocation they are trained once). CT and P>0.5 are Table II's: CT is open loop, so
@@ -39,6 +40,9 @@ which ignores the between-seed variance (the per-seed rates are in the JSON to j
 Verdicts: for each claim of the paper (learned > CT, contacts >= no contacts, and in Table III noise-trained >=
 noise-free-trained under noise), every pair of cells is "holds (resolved)" when our intervals are disjoint in
 the claimed order, "reversed (resolved)" when disjoint in the other order, and "not resolved" when they overlap.
+
+``--columns`` runs only the named learned columns (e.g. ``--columns C "C N"``); the others read "not run" and
+their comparisons "n/a". The tests use it to cover every table's code path with fewer compiled programs.
 
 Outputs under ``--out`` (default ``results/``; with ``--quick`` ``results/quick/``): ``table<N>.md``,
 ``table<N>.csv`` (one row per cell), ``table<N>.png`` (bar chart with the paper's values as markers),
@@ -161,6 +165,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--envs-per-pregrasp", type=int, default=None, help="Table I: envs per policy, M (32; quick 4)")
     p.add_argument("--table1-split", default="test", choices=("train", "test", "all"),
                    help="Table I draws its pre-grasps from this split (default test)")
+    p.add_argument("--columns", nargs="+", default=None, metavar="COLUMN",
+                   help="run only these learned columns (of -C, C; -C -N, C -N, -C N, C N), the others read "
+                        "'not run' (default: all)")
     p.add_argument("--seeds", type=int, default=1, help="independent runs of every policy, trained at once (1)")
     p.add_argument("--seed", type=int, default=0, help="first seed; run k of a training is seed + k")
     p.add_argument("--trpo-preset", default="baselines", help="TRPO preset (train.trpo.PRESETS)")
@@ -208,6 +215,9 @@ def resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Names
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if a.max_kl is not None and not a.max_kl > 0:
         p.error("--max-kl must be > 0")
+    known = {c for t in LEARNED.values() for c in t}
+    if a.columns is not None and not set(a.columns) <= known:
+        p.error(f"unknown --columns {sorted(set(a.columns) - known)}: expected some of {sorted(known)}")
     if a.out is None:
         a.out = str(REPO / "results" / "quick") if a.quick else str(REPO / "results")
     return a
@@ -233,6 +243,7 @@ class Cell:
     paper: float | None = None
     note: str = ""
     detail: dict[str, Any] = dataclasses.field(default_factory=dict)
+    skipped: bool = False           # a learned column left out with --columns
 
     @property
     def available(self) -> bool:
@@ -258,6 +269,8 @@ class Cell:
         return 100.0 * lo, 100.0 * hi
 
     def text(self) -> str:
+        if self.skipped:
+            return "not run"
         if not self.available:
             return "n/a"
         lo, hi = self.ci
@@ -268,7 +281,7 @@ class Cell:
         lo, hi = self.ci
         return {"column": self.column, "pct": _num(self.pct), "ci95_low": _num(lo), "ci95_high": _num(hi),
                 "k": self.k, "n": self.n, "seeds": self.seeds, "per_seed": [list(x) for x in self.per_seed],
-                "paper_pct": self.paper, "note": self.note, **self.detail}
+                "paper_pct": self.paper, "note": self.note, "skipped": self.skipped, **self.detail}
 
 
 def _num(x: float) -> float | None:
@@ -339,6 +352,7 @@ class Runner:
         self.trainings: dict[tuple, dict] = {}      # key -> {"state", "record"}
         self.ct: dict[str, dict] = {}               # object -> {"rollout", "result"}
         self.psets: dict[str, Any] = {}
+        self.eval_envs: dict[tuple, tuple] = {}     # (object, contacts, noise) -> (env, test ids)
 
     # -- shared pieces --------------------------------------------------------------------------------------
     def pset(self, name: str):
@@ -380,9 +394,15 @@ class Runner:
                                     keep_checkpoints=2, resume=a.resume,
                                     iterations_per_call=a.iterations_per_call)
         wall = time.perf_counter() - t_start
+        earlier = 0.0
+        if times and len(times) < a.iterations and (run_dir / "summary.json").exists():  # resumed mid-way
+            earlier = float(json.loads((run_dir / "summary.json").read_text()).get("wall_s_all_calls", 0.0))
+        elif not times and (run_dir / "summary.json").exists():                         # reused as it was
+            earlier = float(json.loads((run_dir / "summary.json").read_text()).get("wall_s_all_calls", 0.0)) - wall
         record = {
             "label": label, "run_dir": str(run_dir), "num_runs": num_runs, "num_envs": env.num_envs,
             "iterations": a.iterations, "iterations_this_call": len(times), "wall_s": round(wall, 2),
+            "wall_s_all_calls": round(earlier + wall, 2),
             "first_iteration_s": round(times[0], 2) if times else None,
             "mean_iteration_s_after_first": round(float(np.mean(times[1:])), 3) if len(times) > 1 else None,
             "device": _device(),
@@ -525,26 +545,38 @@ class Runner:
                        seed: int) -> np.ndarray:
         """Success [len(ids)] of run ``run``'s deterministic policy, once from every pre-grasp ``ids``.
 
-        The whole test split goes through `evaluation.evaluate_on_split`; a ``--max-test`` subset through the
-        same steps (an env of the ids padded to a multiple of 16 by repetition, `trpo.evaluate`, the first
-        len(ids) scenes counted).
+        The steps of `evaluation.evaluate_on_split` (whose env, `evaluation.split_env`, is used as it is for the
+        whole test split): the ids padded by repetition to a multiple of 16 scenes, `trpo.evaluate` of
+        ``select_run(state, run)`` with key ``PRNGKey(seed)``, the first len(ids) scenes counted. The env is
+        built once per (object, contacts, noise) and reused for every policy and seed, so the evaluation
+        compiles once (`evaluate_on_split` builds a new env, i.e. a new jitted program, on every call).
         """
         import jax
 
-        from mjx_grasp import make_env
-        from train import evaluation, trpo
+        from train import trpo
 
-        a = self.a
-        if self.a.max_test is None:
-            res = evaluation.evaluate_on_split(state, run, (name,), "test", contacts=contacts, pose_noise=noise,
-                                               preset=a.preset, seed=seed)[0]
-            return np.isin(ids, np.asarray(res.success_ids, np.int64))
-        pad = 16
-        padded = np.resize(ids, -(-len(ids) // pad) * pad)
-        env = make_env((name,), contacts=contacts, pose_noise=noise, preset=a.preset, pregrasps=[self.pset(name)],
-                       pregrasp_ids=[padded], num_envs=len(padded))
+        env, env_ids = self._eval_env(name, contacts, noise)
+        assert np.array_equal(env_ids, ids)
         out = trpo.evaluate(env, trpo.select_run(state, run), key=jax.random.PRNGKey(seed), deterministic=True)
         return np.asarray(out["success"])[0, : len(ids)] > 0.5
+
+    def _eval_env(self, name: str, contacts: bool, noise: bool):
+        from mjx_grasp import make_env
+        from train import evaluation
+
+        key = (name, contacts, noise)
+        if key not in self.eval_envs:
+            a = self.a
+            if a.max_test is None:
+                env, ids = evaluation.split_env((name,), "test", contacts, noise, a.preset)
+                ids = ids[0]
+            else:
+                ids = self.test_ids(name)
+                padded = np.resize(ids, -(-len(ids) // 16) * 16)
+                env = make_env((name,), contacts=contacts, pose_noise=noise, preset=a.preset,
+                               pregrasps=[self.pset(name)], pregrasp_ids=[padded], num_envs=len(padded))
+            self.eval_envs[key] = (env, np.asarray(ids))
+        return self.eval_envs[key]
 
     # -- a whole table ------------------------------------------------------------------------------------------
     def table(self, table: int) -> dict:
@@ -557,6 +589,9 @@ class Runner:
             ids = self.table1_ids(name) if table == 1 else self.test_ids(name)
             cells = {"P>0.5": self.p_cell(name, ids, paper["P>0.5"]), "CT": self.ct_cell(name, ids, paper["CT"])}
             for column, (contacts, train_noise) in LEARNED[table].items():
+                if a.columns is not None and column not in a.columns:
+                    cells[column] = Cell(column, paper=paper[column], note="not run (--columns)", skipped=True)
+                    continue
                 if table == 1:
                     cells[column] = self.table1_learned(name, column, contacts, ids)
                 else:
@@ -640,17 +675,17 @@ def markdown(result: dict, settings: dict) -> str:
              "over seed x pre-grasp trials). Paper: SPEC S1. Our objects and pre-grasps are generated, not the "
              "paper's: compare the shape of the result, not absolute numbers.", "",
              "| " + " | ".join(head) + " |", "| --- |" + " ---: |" * (len(head) - 1)]
-    notes = []
+    notes: dict[str, list[str]] = {}
     for name, row in result["rows"].items():
         cells = []
         for c in cols:
             cell = row["cells"][c]
             cells += [cell.text(), "" if cell.paper is None else f"{cell.paper:g}"]
-            if cell.note and cell.note not in notes:
-                notes.append(f"{name} {c}: {cell.note}")
+            if cell.note:
+                notes.setdefault(cell.note, []).append(f"{name} {c}")
         lines.append("| " + " | ".join([name] + cells) + " |")
     if notes:
-        lines += [""] + [f"- {n}" for n in notes]
+        lines += [""] + [f"- {', '.join(where)}: {note}" for note, where in notes.items()]
     if any(not row["cells"]["P>0.5"].available for row in result["rows"].values()):
         lines += ["", "P>0.5 is n/a where the stored physics scores are NaN (not computed yet): "
                       "`python -m mjx_grasp.baselines --compute-scores --objects ...` writes them."]
@@ -660,7 +695,7 @@ def markdown(result: dict, settings: dict) -> str:
         for p in v["pairs"]:
             lines.append(f"  - {p['text']}")
     lines += ["", "A difference whose intervals overlap is 'not resolved'.", "",
-              "## Trainings", "", "| training | runs | envs | iterations (this call) | wall s | first iteration s "
+              "## Trainings", "", "| training | runs | envs | iterations (this call) | wall s (all calls) | first iteration s "
               "(compile) | s / iteration after | device |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
     seen = set()
     for row in result["rows"].values():
@@ -669,7 +704,7 @@ def markdown(result: dict, settings: dict) -> str:
             if tr and tr["run_dir"] not in seen:
                 seen.add(tr["run_dir"])
                 lines.append(f"| {tr['label']} (`{Path(tr['run_dir']).name}`) | {tr['num_runs']} | {tr['num_envs']} | "
-                             f"{tr['iterations']} ({tr['iterations_this_call']}) | {tr['wall_s']} | "
+                             f"{tr['iterations']} ({tr['iterations_this_call']}) | {tr['wall_s']} ({tr.get('wall_s_all_calls')}) | "
                              f"{tr['first_iteration_s']} | {tr['mean_iteration_s_after_first']} | {tr['device']} |")
     return "\n".join(lines) + "\n"
 
@@ -801,8 +836,14 @@ def main(argv: Sequence[str] | None = None) -> dict[int, dict]:
           f"{a.seeds} seed(s) | device {_device()} | out {a.out}", flush=True)
     runner = Runner(a)
     results = {}
-    for t in a.table:
-        results[t] = runner.table(t)
+    from train.checkpoint import CheckpointError
+
+    try:
+        for t in a.table:
+            results[t] = runner.table(t)
+    except CheckpointError as e:  # e.g. --out holds trainings of other settings
+        print(f"error: {e}\n(pass another --out, or --no-resume after removing that folder)", file=sys.stderr)
+        sys.exit(2)
     for t in a.table:
         print_summary(results[t])
     print(f"\nwrote {', '.join(f'table{t}.md/csv/json/png' for t in a.table)} under {a.out} "

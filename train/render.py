@@ -28,7 +28,8 @@ What it does:
    of that link's contact points (C MuJoCo's contacts of the frame; the link's centre if it has none). The
    force is the env's observation (``info["link_forces"]``, palm frame, rotated to world) for MJX frames and
    C MuJoCo's ``mj_contactForce`` summed per link for the re-simulated ones. A bar at the bottom shows the time
-   (blue: policy, orange: drop up, red: drop down) and a caption the phase and outcome;
+   (blue: policy, orange: drop up, red: drop down), a caption the time and phase, and the last frame the env's
+   outcome (held for a second in a GIF);
 5. writes a GIF (Pillow) or, for ``.mp4``, an MP4 (imageio + imageio-ffmpeg: ``pip install -e ".[render]"``),
    and ``<out>.json`` beside it (frame count, fps, outcomes, settings).
 
@@ -287,6 +288,9 @@ def render_frames(env, frames: list[dict], width: int, height: int, force_scale:
     m = s.mj_model
     m.vis.global_.offwidth = max(m.vis.global_.offwidth, width)
     m.vis.global_.offheight = max(m.vis.global_.offheight, height)
+    # The scene has no lights of its own (physics only): brighten the headlight (visual settings only).
+    m.vis.headlight.ambient[:] = np.maximum(m.vis.headlight.ambient, 0.35)
+    m.vis.headlight.diffuse[:] = np.maximum(m.vis.headlight.diffuse, 0.75)
     d = mujoco.MjData(m)
     geom_link = np.asarray(s.idx.geom_link)
     link_geoms = [int(np.flatnonzero(geom_link == k)[0]) for k in range(9)]
@@ -328,8 +332,9 @@ def write_video(images: list[np.ndarray], path: Path, fps: float) -> None:
         from PIL import Image
 
         ims = [Image.fromarray(i) for i in images]
-        ims[0].save(path, save_all=True, append_images=ims[1:], duration=max(20, int(round(1000 / fps))), loop=0,
-                    optimize=False)
+        frame_ms = max(20, int(round(1000 / fps)))     # GIF delays are in 10 ms; viewers slow down < 20 ms
+        durations = [frame_ms] * (len(ims) - 1) + [max(frame_ms, 1000)]  # hold the outcome for a second
+        ims[0].save(path, save_all=True, append_images=ims[1:], duration=durations, loop=0, optimize=False)
         return
     try:
         import imageio.v2 as imageio
@@ -372,6 +377,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--distance", type=float, default=0.45, help="camera distance (m)")
     p.add_argument("--azimuth", type=float, default=135.0)
     p.add_argument("--elevation", type=float, default=-25.0)
+    p.add_argument("--jax-cache", default=str(Path(__file__).resolve().parents[1] / ".jax_cache"),
+                   help="persistent XLA compilation cache ('' to disable)")
     return p
 
 
@@ -382,6 +389,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
     import jax
     import jax.numpy as jnp
 
+    if a.jax_cache:
+        jax.config.update("jax_compilation_cache_dir", a.jax_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     from mjx_grasp import make_env, pregrasps
     from train import trpo
 
@@ -448,8 +458,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     for i, fr in enumerate(frames):
         fr["t"] = i * cfg.ctrl_dt
         fr["progress"] = i / max(1, total - 1)
-        if i >= t_steps + 1:
-            fr["suffix"] = f"   |  {'held' if mjx_success else 'dropped'} (env)"
+        if i == total - 1:
+            fr["suffix"] = f"   |  {'HELD' if mjx_success else 'DROPPED'} (env's drop test)"
     stride = a.stride or max(1, math.ceil(total / MAX_FRAMES))
     keep = _frame_indices(total, stride)
     fps = a.fps or min(50.0, 1.0 / (cfg.ctrl_dt * stride))
