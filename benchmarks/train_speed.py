@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> dict:
                                        repeats=a.repeats)
     (norm, batch, _), c_prep, t_prep = _timed(prep, config, state.normaliser, traj, repeats=a.repeats)
     _, c_upd, t_upd = _timed(upd, config, state.policy, norm, batch, repeats=a.repeats)
-    _, c_fit, t_fit = _timed(fit, config, state.value, state.opt_state, norm, batch, keys[:, 2], repeats=a.repeats)
+    _, c_fit, t_fit = _timed(fit, config, state.value, state.vf_opt_state, norm, batch, keys[:, 2], repeats=a.repeats)
     it = jax.jit(trpo.iteration, static_argnums=(0, 1))
     _, c_it, t_it = _timed(it, env, config, state, repeats=a.repeats)
     steps = env.num_envs * (env.episode_length + 2 * env.cfg.drop_steps)
