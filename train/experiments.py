@@ -18,7 +18,8 @@ Tables (success % of stable grasps, every cell with its 95 % Wilson interval, n 
 - Table II, single object multiple pre-grasps: one policy per object (per seed), trained on the train split
   (every episode starts at train pre-grasps drawn uniformly), tested once on every test pre-grasp as
   `evaluation.evaluate_on_split` does it (its env, deterministic policy; the env is built once and reused by
-  every policy and seed, so that the evaluation compiles once: `Runner.evaluate_split`). Columns: P>0.5, CT (both on the test split), -C, C.
+  every policy and seed, so that the evaluation compiles once: `Runner.evaluate_split`). Columns: P>0.5, CT
+  (both on the test split), -C, C.
 - Table III, as II but tested with pose noise (the same noise keys for every policy: common random numbers);
   four policies: {-C, C} x trained without (-N) / with (N) noise. The -N policies are Table II's policies (when
   both tables run in one invocation they are trained once). CT and P>0.5 are Table II's: CT is open loop, so
@@ -57,9 +58,14 @@ Sizes. Defaults are the paper's, for a GPU: ``--preset paper``; Tables II/III ``
 same code path at CPU size: preset ``tiny``, object ``donut`` unless given, 8 envs per policy, 2 pre-grasps x 4
 envs for Table I, 2 iterations, CT grid on the first 4 train pre-grasps, Tables II/III on the first 16 test
 pre-grasps (``--max-test``: the same evaluation steps on a subset; P>0.5 and CT then use the same subset), XLA's
-fast-compile mode
-(``jax_disable_most_optimizations``: about half the compile time of each env program on CPU, slower steps,
-which is the right trade for tiny runs); explicit flags override any of these.
+fast-compile mode (``jax_disable_most_optimizations``: about half the XLA compile time of each env program on
+CPU, slower steps, the right trade for tiny runs); explicit flags override any of these. Objects default to
+``drill`` (quick: ``donut``); ``--objects all`` gives the paper's five rows.
+
+CPU cost (2 shared cores): every distinct env program (one per training variant, one per evaluation env, one
+for CT) costs about 15-20 s of tracing and lowering plus 10-30 s of XLA compile, whatever the batch; the compute
+of a quick run is seconds. ``--table 1 2 3 --quick`` builds 13 such programs (8.3 min measured), ``--table 2
+--quick`` 5 (about 4 min).
 """
 
 from __future__ import annotations
@@ -349,8 +355,8 @@ class Runner:
         self.config = trpo.PRESETS[a.trpo_preset]
         if a.max_kl is not None:
             self.config = dataclasses.replace(self.config, max_kl=a.max_kl)
-        self.trainings: dict[tuple, dict] = {}      # key -> {"state", "record"}
-        self.ct: dict[str, dict] = {}               # object -> {"rollout", "result"}
+        self.trainings: dict[tuple, dict] = {}      # key -> {"state", "record", "env"}
+        self.ct: dict[str, dict] = {}               # object -> {"rollout", "info"}
         self.psets: dict[str, Any] = {}
         self.eval_envs: dict[tuple, tuple] = {}     # (object, contacts, noise) -> (env, test ids)
 
@@ -498,7 +504,8 @@ class Runner:
             env = make_env((name,), contacts=contacts, pose_noise=False, preset=a.preset, pregrasps=[self.pset(name)],
                            pregrasp_ids=[env_ids], num_envs=runs * m)
             variant = _variant_name(contacts, False)
-            run_dir = self.out / "runs" / "single" / f"{name}-{variant}-{a.preset}-P{p}xM{m}-S{s}"
+            run_dir = (self.out / "runs" / "single"
+                       / f"{name}-{variant}-{a.preset}-{a.table1_split}-P{p}xM{m}-S{s}-seed{a.seed}")
             args = self._args_json(name, contacts, False, m, runs, table=1,
                                    run_pregrasp=[int(i) for i in np.repeat(ids, s)], pregrasp_index="absolute")
             self._train(key, env, runs, run_dir, args, f"T1 {name} {column}")
@@ -523,7 +530,7 @@ class Runner:
             env = make_env((name,), contacts=contacts, pose_noise=train_noise, preset=a.preset,
                            pregrasps=[self.pset(name)], num_envs=a.num_envs * a.seeds)
             variant = _variant_name(contacts, train_noise)
-            run_dir = self.out / "runs" / "multi" / f"{name}-{variant}-{a.preset}-E{a.num_envs}-S{a.seeds}"
+            run_dir = self.out / "runs" / "multi" / f"{name}-{variant}-{a.preset}-E{a.num_envs}-S{a.seeds}-seed{a.seed}"
             args = self._args_json(name, contacts, train_noise, a.num_envs, a.seeds, table="2/3")
             self._train(key, env, a.seeds, run_dir, args, f"T{table} {name} {column}")
         tr = self.trainings[key]
@@ -633,8 +640,7 @@ def verdicts(table: int, rows: dict) -> dict:
     claims: dict[str, list[tuple[str, str, str]]] = {"learned > CT": [], "contacts >= no contacts": []}
     if table == 3:
         claims["noise-trained >= noise-free-trained (tested under noise)"] = []
-    for name, row in rows.items():
-        c = row["cells"]
+    for name in rows:
         for col in LEARNED[table]:
             claims["learned > CT"].append((name, col, "CT"))
         if table in (1, 2):
@@ -643,7 +649,6 @@ def verdicts(table: int, rows: dict) -> dict:
             claims["contacts >= no contacts"] += [(name, "C -N", "-C -N"), (name, "C N", "-C N")]
             claims["noise-trained >= noise-free-trained (tested under noise)"] += [
                 (name, "-C N", "-C -N"), (name, "C N", "C -N")]
-        del c
     out = {}
     for claim, pairs in claims.items():
         lines, counts = [], {"holds (resolved)": 0, "reversed (resolved)": 0, "not resolved": 0, "n/a": 0}
@@ -651,7 +656,7 @@ def verdicts(table: int, rows: dict) -> dict:
             cx, cy = rows[name]["cells"][x], rows[name]["cells"][y]
             v = compare(cx, cy)
             counts[v] += 1
-            order = ">" if cx.pct > cy.pct else ("=" if cx.pct == cy.pct else "<")
+            order = ("vs" if v == "n/a" else ">" if cx.pct > cy.pct else "=" if cx.pct == cy.pct else "<")
             lines.append({"object": name, "a": x, "b": y, "verdict": v,
                           "text": f"{name}: {x} {cx.text()} {order} {y} {cy.text()}: {v}"})
         n = len(pairs)
@@ -749,7 +754,7 @@ def plot(result: dict, path: Path) -> None:
     cols = columns(table)
     names = list(rows)
     width = 0.8 / len(cols)
-    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(names) * len(cols) / 4, 3.8))
+    fig, ax = plt.subplots(figsize=(2.6 + 1.4 * len(names) * len(cols) / 4, 3.8))
     x = np.arange(len(names))
     for j, c in enumerate(cols):
         xs = x - 0.4 + width * (j + 0.5)
@@ -767,7 +772,7 @@ def plot(result: dict, path: Path) -> None:
     ax.set_ylim(0, 100)
     ax.set_ylabel("success % (95 % Wilson interval)")
     ax.set_title(result["title"].split(":")[0] + " (bars: ours; black marks: paper)", fontsize=9)
-    ax.legend(fontsize=7, ncol=min(len(cols) + 1, 4), loc="upper right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

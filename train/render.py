@@ -341,9 +341,13 @@ def write_video(images: list[np.ndarray], path: Path, fps: float) -> None:
     except ImportError as e:
         raise SystemExit(f"error: writing {path.suffix} needs imageio and imageio-ffmpeg (pip install -e \".[render]\""
                          f"), or write a .gif ({e})")
-    with imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
-        for i in images:
-            w.append_data(i)
+    import warnings
+
+    with warnings.catch_warnings():  # imageio-ffmpeg starts ffmpeg with fork + exec: harmless next to JAX's threads
+        warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
+        with imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
+            for i in images:
+                w.append_data(i)
 
 
 # ------------------------------------------------------------------------------------------------------ CLI
