@@ -32,8 +32,11 @@ TINY_T, TINY_DROP = 8, 10  # mjx_grasp.env PRESETS["tiny"]: 8 policy steps, drop
 def gl() -> str:
     backend = os.environ.get("MUJOCO_GL") or render.gl_backend()
     if backend is None or not render.gl_works(backend):
-        pytest.skip("no offscreen OpenGL backend can be initialised (tried MUJOCO_GL=egl and osmesa); on a CPU "
-                    "machine: apt-get install -y libosmesa6")
+        why = ("no offscreen OpenGL backend can be initialised (tried MUJOCO_GL=egl and osmesa); on a CPU "
+               "machine: apt-get install -y libegl-mesa0 libosmesa6")
+        if os.environ.get("CI"):  # .ci/run installs Mesa: in CI a missing backend is a failure, not a skip
+            pytest.fail(why)
+        pytest.skip(why)
     return backend
 
 
