@@ -58,8 +58,22 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_common(a: argparse.Namespace, p: argparse.ArgumentParser) -> None:
+    """Flags shared with train.experiments: expand/validate --objects, check --preset and --trpo-preset."""
+    from mjx_grasp import env as env_lib
+    from train import evaluation, trpo
+
+    try:
+        a.objects = list(evaluation.check_objects(a.objects))
+    except ValueError as e:
+        p.error(str(e))
+    if a.preset not in env_lib.PRESETS:
+        p.error(f"unknown --preset {a.preset!r}: expected one of {', '.join(env_lib.PRESETS)}")
+    if a.trpo_preset not in trpo.PRESETS:
+        p.error(f"unknown --trpo-preset {a.trpo_preset!r}: expected one of {', '.join(trpo.PRESETS)}")
+
+
 def _resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Namespace:
-    from train import evaluation
 
     if a.resume:
         saved = Path(a.resume) / "args.json"
@@ -78,17 +92,7 @@ def _resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Name
     for k, v in defaults.items():
         if getattr(a, k) is None:
             setattr(a, k, v)
-    try:
-        a.objects = list(evaluation.check_objects(a.objects))
-    except ValueError as e:
-        p.error(str(e))
-    from mjx_grasp import env as env_lib
-    from train import trpo
-
-    if a.preset not in env_lib.PRESETS:
-        p.error(f"unknown --preset {a.preset!r}: expected one of {', '.join(env_lib.PRESETS)}")
-    if a.trpo_preset not in trpo.PRESETS:
-        p.error(f"unknown --trpo-preset {a.trpo_preset!r}: expected one of {', '.join(trpo.PRESETS)}")
+    check_common(a, p)
     if a.eval_max < 0:
         p.error("--eval-max must be >= 0")
     for name in ("num_envs", "iterations", "num_runs", "checkpoint_every", "iterations_per_call"):

@@ -195,23 +195,14 @@ def parser() -> argparse.ArgumentParser:
 
 
 def resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Namespace:
-    from train import evaluation, trpo
-
     sizes = QUICK if a.quick else FULL
     for f in dataclasses.fields(Sizes):
         if getattr(a, f.name, None) is None:
             setattr(a, f.name, getattr(sizes, f.name))
     a.table = sorted(set(a.table))
-    try:
-        a.objects = list(evaluation.check_objects(a.objects))
-    except ValueError as e:
-        p.error(str(e))
-    from mjx_grasp import env as env_lib
+    from train.cli import check_common
 
-    if a.preset not in env_lib.PRESETS:
-        p.error(f"unknown --preset {a.preset!r}: expected one of {', '.join(env_lib.PRESETS)}")
-    if a.trpo_preset not in trpo.PRESETS:
-        p.error(f"unknown --trpo-preset {a.trpo_preset!r}: expected one of {', '.join(trpo.PRESETS)}")
+    check_common(a, p)
     for name in ("iterations", "num_envs", "pregrasps", "envs_per_pregrasp", "seeds", "checkpoint_every",
                  "iterations_per_call", "ct_batch"):
         if getattr(a, name) < 1:
