@@ -1,14 +1,84 @@
-# Every GPU measurement of one session in one device call (device time is scarce):
-#   bash benchmarks/gpu_session.sh      (on the lent machine, with .whl carried)
-# 1. env throughput vs C MuJoCo rollout; 2. a paper-preset training run of the drill with test evaluation.
+# All GPU measurements of one session, in few device calls (device time is scarce):
+#   bash benchmarks/gpu_session.sh speed       # issue 7: physics ablation + env throughput vs C rollout (~9 min)
+#   bash benchmarks/gpu_session.sh baselines   # issue 4: CT + physics-score pass, all five objects
+#   bash benchmarks/gpu_session.sh main        # short of device time: baselines, then throughput
+#   bash benchmarks/gpu_session.sh short       # least device time: score pass, then throughput
+#   bash benchmarks/gpu_session.sh table2      # issue 6: Table II at the GPU size the budget allows
+# On the lent machine, with .whl carried (see README). Logs and JSON go to $OUT.
 set -o pipefail
 . benchmarks/gpu_setup.sh
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader; nproc
-python3 -c "import flax, optax, tensorboardX, tqdm; print('flax', flax.__version__, 'optax', optax.__version__)"
-python3 -c "import matplotlib" 2>/dev/null && echo matplotlib ok || echo no matplotlib
-timeout 150 python3 benchmarks/throughput.py --objects drill donut --batch-sizes 65536 16384 \
-  --steps 30 --repeats 3 --out $OUT/throughput.json 2>&1 | grep -v "warp" | tee $OUT/throughput.log
-timeout 230 python3 -m train.trpo --objects drill --preset paper --num-envs 2048 --iterations 8 \
-  --checkpoint-every 100 --out /tmp/run_drill --no-progress 2>&1 | grep -v warp | tee $OUT/train_drill.log
-cp /tmp/run_drill/metrics.csv $OUT/train_drill_metrics.csv 2>/dev/null; cp /tmp/run_drill/summary.json $OUT/train_drill_summary.json 2>/dev/null
+w() { grep -v -i "warp" | tee -a "$OUT/$1"; }
+case "${1:-speed}" in
+speed)
+  timeout 150 python3 benchmarks/physics_ablation.py --objects drill --batch 32768 --steps 20 --repeats 3 \
+    --variants default iter4_ls8 iter1_ls4 stages --out $OUT/ablation.json 2>&1 | w ablation.log
+  timeout 230 python3 benchmarks/throughput.py --objects all --batch-sizes 65536 --steps 20 --repeats 2 \
+    --out $OUT/throughput.json 2>&1 | w throughput.log
+  timeout 75 python3 benchmarks/throughput.py --objects drill --batch-sizes 131072 --steps 20 --repeats 2 \
+    --no-c --out $OUT/throughput_batch.json 2>&1 | w throughput_batch.log
+  ;;
+baselines)
+  # One process per object, concurrently: their compiles (host CPU) overlap the others' GPU time.
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false
+  for o in donut bottle hammer drill tape; do
+    ( t0=$SECONDS; timeout 540 python3 -m mjx_grasp.baselines --objects $o --split test --preset paper \
+        --num-trials 31 --compute-scores --score-split test --batch 8192 --out $OUT/baselines/$o
+      echo "wall_s $o $((SECONDS - t0))" ) > $OUT/baselines_$o.log 2>&1 &
+  done
+  wait
+  grep -h -v -i warp $OUT/baselines_*.log | tail -n 60
+  mkdir -p $OUT/pregrasps; cp assets/pregrasps/*.npz $OUT/pregrasps/
+  ;;
+table2)
+  # Table II for one object at the size one call allows (short preset: 1 s of control + the drop test),
+  # the two learned columns as two concurrent processes (their compiles overlap).
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false
+  obj=${2:-drill}; iters=${3:-40}
+  for c in C -C; do
+    ( t0=$SECONDS; timeout 560 python3 -m train.experiments --table 2 --objects $obj --preset short \
+        --num-envs 2048 --iterations $iters --max-kl 0.01 --columns "$c" --out $OUT/table2/$obj/col$c
+      echo "wall_s $c $((SECONDS - t0))" ) > $OUT/table2_$obj$c.log 2>&1 &
+  done
+  wait
+  grep -h -v -i warp $OUT/table2_*.log | tail -n 80
+  ;;
+main)
+  # The one-call version when device time is short: baselines pass (issue 4), then env throughput (issue 7).
+  # Score: 31 noisy closings of 2 s (200 steps) + drop test per test pre-grasp; CT: the paper's episode.
+  # Ten processes at once: their compiles (host CPU) overlap each other's GPU time.
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false
+  for o in donut bottle hammer drill tape; do
+    ( t0=$SECONDS; timeout 400 python3 -m mjx_grasp.baselines --objects $o --split test --preset paper \
+        --episode-steps 200 --num-trials 31 --compute-scores --score-split test --skip-ct --batch 8192 \
+        --out $OUT/baselines/score_$o; echo "wall_s score $o $((SECONDS - t0))" ) > $OUT/score_$o.log 2>&1 &
+    ( t0=$SECONDS; timeout 400 python3 -m mjx_grasp.baselines --objects $o --split test --preset paper \
+        --batch 8192 --out $OUT/baselines/ct_$o; echo "wall_s ct $o $((SECONDS - t0))" ) > $OUT/ct_$o.log 2>&1 &
+  done
+  wait
+  mkdir -p $OUT/pregrasps; cp assets/pregrasps/*.npz $OUT/pregrasps/
+  grep -h "wall_s\|done in\|| " $OUT/score_*.log $OUT/ct_*.log | grep -v -i warp | tail -n 40
+  unset XLA_PYTHON_CLIENT_PREALLOCATE
+  rem=$((585 - SECONDS)); echo "throughput with ${rem} s left"
+  [ $rem -gt 40 ] && timeout $rem python3 benchmarks/throughput.py --objects drill tape donut bottle hammer \
+    --batch-sizes 65536 --steps 20 --repeats 2 --out $OUT/throughput.json 2>&1 | w throughput.log
+  ;;
+short)
+  # Least device time: the physics-score pass (issue 4), then throughput of three objects (issue 7).
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false
+  for o in donut bottle hammer drill tape; do
+    ( t0=$SECONDS; timeout 240 python3 -m mjx_grasp.baselines --objects $o --split test --preset paper \
+        --episode-steps 200 --num-trials 31 --compute-scores --score-split test --skip-ct --batch 8192 \
+        --out $OUT/baselines/score_$o; echo "wall_s score $o $((SECONDS - t0))" ) > $OUT/score_$o.log 2>&1 &
+  done
+  wait
+  mkdir -p $OUT/pregrasps; cp assets/pregrasps/*.npz $OUT/pregrasps/
+  grep -h "wall_s\|done in\|| " $OUT/score_*.log | grep -v -i warp | tail -n 30
+  unset XLA_PYTHON_CLIENT_PREALLOCATE
+  rem=$((${LIMIT:-420} - SECONDS)); echo "throughput with ${rem} s left"
+  [ $rem -gt 40 ] && timeout $rem python3 benchmarks/throughput.py --objects drill tape donut bottle hammer \
+    --batch-sizes 65536 --steps 20 --repeats 2 --out $OUT/throughput.json 2>&1 | w throughput.log
+  ;;
+*) echo "unknown stage $1"; exit 2;;
+esac
 true

@@ -5,9 +5,13 @@ Settings follow the MJX performance notes (and are pinned by tests/test_scene.py
 - explicit ``<pair>`` contacts only, between the 10 hand geoms and each collision piece of the object:
   every geom has contype = conaffinity = 0, so MJX never tests hand-hand or piece-piece pairs, and the contact
   buffer is capped at exactly the pairs' maximum contact counts;
-- Newton solver with few iterations (``solver_iterations``, ``ls_iterations``): a grasp converges in a handful
-  of Newton steps because only O(10) contacts are active; fewer iterations is the first speed lever (SPEC S9),
-  and the drop-test tests pin that grasps still behave;
+- Newton solver with few iterations (``solver_iterations`` 2, ``ls_iterations`` 4): a grasp converges in a
+  handful of Newton steps because only O(10) contacts are active, and the solve is warm-started from the last
+  substep. Fewer iterations is the first speed lever (SPEC S9). Chosen by ``benchmarks/solver_fidelity.py``
+  (C MuJoCo, full-torque CT episodes + drop test against a converged 100/50 solve, all five objects,
+  results/fidelity/): 2/4 keeps every object's success rate within 2.7 points of the converged one and 95-99 %
+  of the per-pre-grasp outcomes; 1/4 (the fastest) flips 14 % of the tape's outcomes, so it is not the default;
+  4/8 agrees on 98-100 %. The drop-test tests pin that grasps still behave;
 - pyramidal friction cones, condim 3 (MJX's fast path; torsional friction is not needed for a drop test);
 - ``eulerdamp`` off: joint damping is small against the armature (b dt / I = 0.1), so explicit damping is
   stable, and the implicit damping solve is an extra factorisation per step in MJX;
@@ -32,8 +36,8 @@ class SceneConfig:
     """Physics settings of the scene (SI units)."""
 
     timestep: float = 0.002            # s, physics step
-    solver_iterations: int = 4
-    ls_iterations: int = 8
+    solver_iterations: int = 2
+    ls_iterations: int = 4
     solver: str = "Newton"             # "Newton" | "CG"
     integrator: str = "Euler"          # MJX: Euler | RK4 | implicitfast
     cone: str = "pyramidal"

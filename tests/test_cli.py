@@ -31,6 +31,9 @@ def test_cli_writes_checkpoint_csv_plot_and_eval(uninterrupted):
     (res,) = json.loads((out / "eval.json").read_text())
     assert res["object"] == "donut" and res["n"] == 16  # the first 16 test pre-grasps, once each
     assert 0 <= res["ci95_low"] <= res["success_rate"] <= res["ci95_high"] <= 1
+    # the untrained policy is evaluated on the same pre-grasps, for the "before -> after" line
+    (before,) = summary["test_untrained"]
+    assert before["n"] == res["n"] and before["object"] == res["object"]
 
 
 @pytest.mark.slow

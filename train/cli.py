@@ -28,8 +28,12 @@ import numpy as np
 # Defaults by backend: a CPU run is a demo that finishes in minutes on 2 cores; a GPU run is paper-sized.
 # On 2 CPU cores an MJX step of the drill scene costs ~3 ms a scene (benchmarks/RESULTS.md), so the CPU demo is
 # small and evaluates on the first 32 test pre-grasps only (said so in its output).
-CPU_DEFAULTS = {"preset": "short", "num_envs": 16, "iterations": 10, "eval_max": 32}
-GPU_DEFAULTS = {"preset": "paper", "num_envs": 4096, "iterations": 100, "eval_max": 0}
+# The CPU demo's 32 x 100-step episodes an iteration are too few for baselines' max_kl = 0.001 to move the
+# policy visibly in 10 iterations: it uses the "demo" TRPO preset (max_kl 0.02). Training success is noisy at
+# that size (32 episodes, random last actions), so the command also evaluates the untrained policy on the same
+# test pre-grasps: "before -> after" of the deterministic policy is the learning signal a CPU run can show.
+CPU_DEFAULTS = {"preset": "short", "num_envs": 32, "iterations": 10, "eval_max": 32, "trpo_preset": "demo"}
+GPU_DEFAULTS = {"preset": "paper", "num_envs": 4096, "iterations": 100, "eval_max": 0, "trpo_preset": "baselines"}
 
 
 def parser() -> argparse.ArgumentParser:
@@ -42,7 +46,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--num-envs", type=int, default=None, help="parallel episodes per run (CPU 16, GPU 4096)")
     p.add_argument("--iterations", type=int, default=None, help="total TRPO iterations (CPU 10, GPU 100)")
     p.add_argument("--preset", default=None, help="env preset: paper, short, tiny (CPU: short, GPU: paper)")
-    p.add_argument("--trpo-preset", default="baselines", help="TRPO preset (train.trpo.PRESETS)")
+    p.add_argument("--trpo-preset", default=None, help="TRPO preset, train.trpo.PRESETS (CPU demo, GPU baselines)")
     p.add_argument("--max-kl", type=float, default=None, help="override TRPO's max_kl")
     p.add_argument("--num-runs", type=int, default=1, help="independent runs (seeds seed..seed+K-1) trained at once")
     p.add_argument("--seed", type=int, default=0)
@@ -55,6 +59,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-max", type=int, default=None,
                    help="evaluate on the first N test pre-grasps per object only; 0 = all (CPU 32, GPU all)")
     p.add_argument("--no-progress", action="store_true", help="log lines instead of a progress bar")
+    p.add_argument("--devices", type=int, default=None,
+                   help="devices to split the env batch over (default: all local ones if the batch splits, else 1)")
     return p
 
 
@@ -105,6 +111,15 @@ def _resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Name
         p.error(f"--num-envs {a.num_envs} must be a multiple of the number of objects ({len(a.objects)})")
     if a.max_kl is not None and not a.max_kl > 0:
         p.error("--max-kl must be > 0")
+    from train import sharding  # the batch B = K * M envs, split over the devices (train/sharding.py)
+
+    layout = (a.num_envs * a.num_runs, a.num_runs, len(a.objects))
+    if a.devices is None:
+        a.devices = sharding.auto_num_devices(*layout)
+    try:
+        sharding.check_layout(layout[0], a.devices, *layout[1:])
+    except ValueError as e:
+        p.error(f"--devices {a.devices}: {e}")
     if a.out is None:
         variant = ("C" if a.contacts else "noC") + ("-N" if a.noise else "")
         a.out = str(Path("runs") / f"{'+'.join(a.objects)}-{variant}-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -168,11 +183,11 @@ def run(a: argparse.Namespace) -> dict:
     from tqdm import tqdm
 
     from mjx_grasp import make_env
-    from train import evaluation, trpo
+    from train import evaluation, sharding, trpo
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    saved_args = {k: v for k, v in vars(a).items() if k not in ("resume", "out", "no_progress")}
+    saved_args = {k: v for k, v in vars(a).items() if k not in ("resume", "out", "no_progress", "devices")}
     if not a.resume:
         _write_atomic(out / "args.json", json.dumps(saved_args, indent=1))
     config = trpo.PRESETS[a.trpo_preset]
@@ -214,12 +229,27 @@ def run(a: argparse.Namespace) -> dict:
         else:
             print(f"iter {i:4d} " + " ".join(f"{k} {v}" for k, v in post.items()), flush=True)
 
+    eval_env = eval_ids = None
+    if a.eval:
+        eval_env, eval_ids = evaluation.split_env(a.objects, "test", a.contacts, a.noise, a.preset,
+                                                  max_per_object=a.eval_max or None)
+
+    def evaluate(state: "trpo.TrainState") -> list[dict]:
+        results = []
+        for k in range(a.num_runs):  # one env, one compile, for every run (and for before/after)
+            results += [dict(r.as_dict(), run=k) for r in evaluation.evaluate_on_env(
+                eval_env, eval_ids, state, k, a.objects, "test", seed=a.seed)]
+        return results
+
+    untrained = None
+    if a.eval and not a.resume:  # the same seed gives train()'s initial policy
+        untrained = evaluate(trpo.init_state(env, config, num_runs=a.num_runs, seed=a.seed))
     if a.resume and csv_path.exists():
         csv_path.unlink()  # rewritten from the checkpoint's history below; live rows restart at the resume point
     state, history = trpo.train(env, config, num_runs=a.num_runs, seed=a.seed, iterations=a.iterations,
                                 log_fn=log_fn, checkpoint_dir=out / "checkpoints",
                                 checkpoint_every=a.checkpoint_every, resume=bool(a.resume),
-                                iterations_per_call=a.iterations_per_call)
+                                iterations_per_call=a.iterations_per_call, mesh=sharding.make_mesh(a.devices))
     train_s = time.perf_counter() - t_start
     if bar is not None:
         bar.close()
@@ -238,12 +268,7 @@ def run(a: argparse.Namespace) -> dict:
         summary["final_train_success"] = float(np.mean(history["success"][-1])) if "success" in history else None
         summary["first_train_success"] = float(np.mean(history["success"][0])) if "success" in history else None
     if a.eval:
-        eval_env, eval_ids = evaluation.split_env(a.objects, "test", a.contacts, a.noise, a.preset,
-                                                  max_per_object=a.eval_max or None)
-        results = []
-        for k in range(a.num_runs):  # one env, one compile, for every run
-            results += [dict(r.as_dict(), run=k) for r in evaluation.evaluate_on_env(
-                eval_env, eval_ids, state, k, a.objects, "test", seed=a.seed)]
+        results = evaluate(state)
         _write_atomic(out / "eval.json", json.dumps(results, indent=1))
         md = evaluation.markdown([evaluation.SplitResult(r["object"], "test", r["n"], r["successes"], ())
                                   for r in results])
@@ -251,6 +276,11 @@ def run(a: argparse.Namespace) -> dict:
         subset = f" (first {a.eval_max} test pre-grasps per object only)" if a.eval_max else ""
         print(f"\nTest split{subset} (deterministic policy, one episode per pre-grasp):\n" + md, flush=True)
         summary["test"] = results
+        if untrained is not None:
+            summary["test_untrained"] = untrained
+            for r0, r1 in zip(untrained, results):
+                print(f"{r1['object']} run {r1['run']}: test success {r0['successes']}/{r0['n']} before training "
+                      f"-> {r1['successes']}/{r1['n']} after", flush=True)
     _write_atomic(out / "summary.json", json.dumps(summary, indent=1))
     print(f"trained in {train_s:.0f} s; outputs in {out}", flush=True)
     return summary

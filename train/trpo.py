@@ -18,6 +18,9 @@ k*M .. (k+1)*M - 1 belong to run k, and all learner state carries a leading K ax
 are vmapped over K; the env is stepped once for the whole batch (never vmapped: its shared time counter must
 stay a scalar). Run k of a K-run training with `seed` s behaves as a 1-run training with seed s + k (exactly so
 when the env takes per-env reset keys; an env that takes one key gets run 0's key, shared by all runs).
+
+Several devices (train.sharding): `train(..., mesh=...)` splits the env batch B over a 1-D device mesh and
+replicates the learner state; jit partitions the iteration and the batch means become all-reduces.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from jax.flatten_util import ravel_pytree
 
 from train import checkpoint as ckpt
 from train import networks as nets
+from train import sharding
 from train.cg import conjugate_gradient, fisher_vector_product
 from train.normalize import Normaliser, init_normaliser, normalise
 from train.normalize import update as update_normaliser
@@ -91,6 +95,9 @@ PRESETS: dict[str, TRPOConfig] = {
     # The toy env's 12.8K-sample batches give low-variance gradients; a 10x larger trust region lets a CPU
     # demo learn in a few dozen iterations instead of hundreds. Everything else is baselines'.
     "toy": TRPOConfig(max_kl=0.01),
+    # The CPU demo of the grasp task (train.cli's CPU default: 32 episodes an iteration, 10 iterations): 20x
+    # baselines' trust region, so that the policy moves measurably in minutes. Not for paper-scale runs.
+    "demo": TRPOConfig(max_kl=0.02),
 }
 
 
@@ -268,9 +275,8 @@ def rollout(
     """
     k = reset_keys.shape[0]
     b, d = env.num_envs, env.observation_size
-    final, sums, (obs, actions, rewards, dones, values) = _episode(
-        env, policy, value, normaliser, reset_keys, action_keys, deterministic=False
-    )
+    final, sums, records = _episode(env, policy, value, normaliser, reset_keys, action_keys, deterministic=False)
+    obs, actions, rewards, dones, values = sharding.shard_records(env, records)  # [T, B, ...] on the mesh, if any
     t = env.episode_length
     # [T, B, ...] -> [K, T, M, ...]: run k owns the contiguous env block k*M .. (k+1)*M - 1.
     per_run = lambda x: jnp.moveaxis(x.reshape(t, k, b // k, *x.shape[2:]), 1, 0)  # noqa: E731
@@ -497,11 +503,13 @@ def iteration(env: Any, config: TRPOConfig, state: TrainState) -> tuple[TrainSta
     next_key, reset_keys, action_keys, vf_keys = keys[:, 0], keys[:, 1], keys[:, 2], keys[:, 3]
     traj, metrics = rollout(env, state.policy, state.value, state.normaliser, reset_keys, action_keys)
     normaliser, batch, batch_info = prepare_batch(config, state.normaliser, traj)
+    batch = sharding.shard_samples(env, batch)  # [K, N, ...] split over the mesh, if any
     policy, policy_info = policy_update(config, state.policy, normaliser, batch)
     # The value targets and the advantages come from the rollout-time value function, so fitting after the
     # policy step (as baselines does) changes nothing for this iteration's update.
     value, opt_state, value_info = fit_value(config, state.value, state.vf_opt_state, normaliser, batch, vf_keys)
     new_state = TrainState(policy, value, opt_state, normaliser, next_key, state.iteration + 1)
+    new_state = sharding.keep_replicated(env, new_state)  # as it came in, so that no later call recompiles
     return new_state, metrics | batch_info | policy_info | value_info
 
 
@@ -608,6 +616,7 @@ def train(
     keep_checkpoints: int | None = 3,
     resume: bool = False,
     iterations_per_call: int = 1,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> tuple[TrainState, dict[str, np.ndarray]]:
     """Train `num_runs` independent policies on `env` until `iterations` iterations are complete in total.
 
@@ -616,11 +625,14 @@ def train(
     written atomically to `checkpoint_dir` every `checkpoint_every` iterations and at the end; with `resume`, the
     latest one is continued exactly (a damaged or mismatching one raises CheckpointError). Up to
     `iterations_per_call` iterations run in one jitted call (fewer host round trips; calls never straddle a
-    checkpoint). Returns the final state and the history {name: [iterations, K]}.
+    checkpoint). `mesh` (train.sharding.make_mesh; None: one device) splits the env batch over its devices, the
+    learner state replicated (data-parallel, the same result up to round-off). Returns the final state and the
+    history {name: [iterations, K]}.
     """
     if iterations_per_call < 1 or checkpoint_every < 1:
         raise ValueError("iterations_per_call and checkpoint_every must be >= 1")
     state = init_state(env, config, num_runs, seed)
+    env = sharding.shard_env(env, sharding.make_mesh(1) if mesh is None else mesh, num_runs)
     meta = _meta(env, config, num_runs, seed)
     history: dict[str, list[np.ndarray]] = {}
     if resume and checkpoint_dir is not None:
@@ -631,7 +643,7 @@ def train(
     # Commit every leaf to the device the outputs will live on: a first call with uncommitted leaves (fresh jnp
     # arrays) next to committed ones (an env's device-put model) compiles for a different key than every later
     # call, i.e. the whole iteration would compile twice (seen: 49 s twice on the grasp env, CPU).
-    state = jax.device_put(state, jax.devices()[0])
+    state = sharding.replicate(state, env.mesh)
     # Host-side copy of the counter so that the loop never syncs on the device value.
     done = int(state.iteration)
     while done < iterations:
@@ -650,6 +662,7 @@ def train(
         if checkpoint_dir is not None and (done % checkpoint_every == 0 or done == iterations):
             stacked = {name: np.stack(v) for name, v in history.items()}
             ckpt.save(checkpoint_dir, done, state, meta, stacked, keep=keep_checkpoints)
+    state = jax.device_put(state, env.mesh.devices.flat[0])  # one copy, usable with any env (evaluate, act)
     return state, {name: np.stack(v) for name, v in history.items()}
 
 
