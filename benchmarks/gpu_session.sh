@@ -79,6 +79,11 @@ short)
   [ $rem -gt 40 ] && timeout $rem python3 benchmarks/throughput.py --objects drill tape donut bottle hammer \
     --batch-sizes 65536 --steps 20 --repeats 2 --out $OUT/throughput.json 2>&1 | w throughput.log
   ;;
+throughput)
+  # Smallest useful call (about 4 min): env throughput of three objects at 65,536 scenes + C rollout, 16 cores.
+  timeout ${LIMIT:-200} python3 benchmarks/throughput.py --objects drill tape donut --batch-sizes 65536 \
+    --steps 20 --repeats 2 --out $OUT/throughput.json 2>&1 | w throughput.log
+  ;;
 *) echo "unknown stage $1"; exit 2;;
 esac
 true
