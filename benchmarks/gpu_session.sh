@@ -9,6 +9,26 @@ set -o pipefail
 . benchmarks/gpu_setup.sh
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader; nproc
 w() { grep -v -i "warp" | tee -a "$OUT/$1"; }
+OBJS="donut bottle hammer drill tape"
+# Physics score of every test pre-grasp (31 noisy 2 s closings + drop test), one process an object, in the
+# background beside anything already started; waits for all, then brings the scored pre-grasp files back.
+score_pass() {
+  for o in $OBJS; do
+    ( t0=$SECONDS; timeout $1 python3 -m mjx_grasp.baselines --objects $o --split test --preset paper \
+        --episode-steps 200 --num-trials 31 --compute-scores --score-split test --skip-ct --batch 8192 \
+        --out $OUT/baselines/score_$o; echo "wall_s score $o $((SECONDS - t0))" ) > $OUT/score_$o.log 2>&1 &
+  done
+  wait
+  mkdir -p $OUT/pregrasps; cp assets/pregrasps/*.npz $OUT/pregrasps/
+  grep -h "wall_s\|done in\|| " $OUT/score_*.log $OUT/ct_*.log 2>/dev/null | grep -v -i warp | tail -n 40
+}
+# Env throughput of all objects at 65,536 scenes + C rollout, until $1 s after the script started.
+throughput_rest() {
+  unset XLA_PYTHON_CLIENT_PREALLOCATE
+  local rem=$(($1 - SECONDS)); echo "throughput with ${rem} s left"
+  [ $rem -gt 40 ] && timeout $rem python3 benchmarks/throughput.py --objects drill tape donut bottle hammer \
+    --batch-sizes 65536 --steps 20 --repeats 2 --out $OUT/throughput.json 2>&1 | w throughput.log
+}
 case "${1:-speed}" in
 speed)
   timeout 150 python3 benchmarks/physics_ablation.py --objects drill --batch 32768 --steps 20 --repeats 3 \
@@ -45,39 +65,20 @@ table2)
   ;;
 main)
   # The one-call version when device time is short: baselines pass (issue 4), then env throughput (issue 7).
-  # Score: 31 noisy closings of 2 s (200 steps) + drop test per test pre-grasp; CT: the paper's episode.
-  # Ten processes at once: their compiles (host CPU) overlap each other's GPU time.
+  # CT (the paper's episode) runs beside the score pass: ten processes, compiles overlapping GPU time.
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
-  for o in donut bottle hammer drill tape; do
-    ( t0=$SECONDS; timeout 400 python3 -m mjx_grasp.baselines --objects $o --split test --preset paper \
-        --episode-steps 200 --num-trials 31 --compute-scores --score-split test --skip-ct --batch 8192 \
-        --out $OUT/baselines/score_$o; echo "wall_s score $o $((SECONDS - t0))" ) > $OUT/score_$o.log 2>&1 &
+  for o in $OBJS; do
     ( t0=$SECONDS; timeout 400 python3 -m mjx_grasp.baselines --objects $o --split test --preset paper \
         --batch 8192 --out $OUT/baselines/ct_$o; echo "wall_s ct $o $((SECONDS - t0))" ) > $OUT/ct_$o.log 2>&1 &
   done
-  wait
-  mkdir -p $OUT/pregrasps; cp assets/pregrasps/*.npz $OUT/pregrasps/
-  grep -h "wall_s\|done in\|| " $OUT/score_*.log $OUT/ct_*.log | grep -v -i warp | tail -n 40
-  unset XLA_PYTHON_CLIENT_PREALLOCATE
-  rem=$((585 - SECONDS)); echo "throughput with ${rem} s left"
-  [ $rem -gt 40 ] && timeout $rem python3 benchmarks/throughput.py --objects drill tape donut bottle hammer \
-    --batch-sizes 65536 --steps 20 --repeats 2 --out $OUT/throughput.json 2>&1 | w throughput.log
+  score_pass 400
+  throughput_rest 585
   ;;
 short)
-  # Least device time: the physics-score pass (issue 4), then throughput of three objects (issue 7).
+  # Least device time: the physics-score pass (issue 4), then throughput (issue 7) in what is left.
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
-  for o in donut bottle hammer drill tape; do
-    ( t0=$SECONDS; timeout 240 python3 -m mjx_grasp.baselines --objects $o --split test --preset paper \
-        --episode-steps 200 --num-trials 31 --compute-scores --score-split test --skip-ct --batch 8192 \
-        --out $OUT/baselines/score_$o; echo "wall_s score $o $((SECONDS - t0))" ) > $OUT/score_$o.log 2>&1 &
-  done
-  wait
-  mkdir -p $OUT/pregrasps; cp assets/pregrasps/*.npz $OUT/pregrasps/
-  grep -h "wall_s\|done in\|| " $OUT/score_*.log | grep -v -i warp | tail -n 30
-  unset XLA_PYTHON_CLIENT_PREALLOCATE
-  rem=$((${LIMIT:-420} - SECONDS)); echo "throughput with ${rem} s left"
-  [ $rem -gt 40 ] && timeout $rem python3 benchmarks/throughput.py --objects drill tape donut bottle hammer \
-    --batch-sizes 65536 --steps 20 --repeats 2 --out $OUT/throughput.json 2>&1 | w throughput.log
+  score_pass 240
+  throughput_rest ${LIMIT:-420}
   ;;
 throughput)
   # Smallest useful call (about 4 min): env throughput of three objects at 65,536 scenes + C rollout, 16 cores.

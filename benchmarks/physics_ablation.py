@@ -35,6 +35,8 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from throughput import device_description  # benchmarks/ is on sys.path (script dir or tests)
+
 from mjx_grasp import OBJECTS, env as env_lib, hand as hand_lib, objects as objects_lib, scene as scene_lib
 
 CLOSING = np.array([0.6, 0.6, 0.6, 0.0], np.float32)
@@ -131,8 +133,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if a.tiny:
         a.batch, a.steps, a.repeats = 2, 2, 1
     names = list(OBJECTS) if a.objects == ["all"] else a.objects
-    dev = jax.devices()[0]
-    header = (f"device: {dev.platform}:{getattr(dev, 'device_kind', dev)} | host: {platform.node()} "
+    header = (f"device: {device_description()} | host: {platform.node()} "
               f"{os.cpu_count()} cores | jax {jax.__version__} | mujoco {mujoco.__version__} | "
               f"python {sys.version.split()[0]}")
     print(header + "\n" + HEAD, flush=True)
