@@ -4,18 +4,19 @@
 #   bash benchmarks/gpu_session.sh main        # short of device time: baselines, then throughput
 #   bash benchmarks/gpu_session.sh short       # least device time: score pass, then throughput
 #   bash benchmarks/gpu_session.sh table2      # issue 6: Table II at the GPU size the budget allows
-# On the lent machine, with .whl carried (see README). Logs and JSON go to $OUT.
+#   bash benchmarks/gpu_session.sh table2all [ENVS] [TRAIN_S]   # issue 6: Table II, all five objects, one call
+# On the lent machine, with .whl carried (see README). Logs and JSON go to $OUT, packed into $OUT/session.tgz.
 set -o pipefail
 . benchmarks/gpu_setup.sh
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader; nproc
 w() { grep -v -i "warp" | tee -a "$OUT/$1"; }
 OBJS="donut bottle hammer drill tape"
-# Physics score of every test pre-grasp (31 noisy 2 s closings + drop test), one process an object, in the
+# Physics score of every test pre-grasp (31 noisy closings of the paper's 10 s episode + drop test, as stored), one process an object, in the
 # background beside anything already started; waits for all, then brings the scored pre-grasp files back.
 score_pass() {
   for o in $OBJS; do
     ( t0=$SECONDS; timeout $1 python3 -m mjx_grasp.baselines --objects $o --split test --preset paper \
-        --episode-steps 200 --num-trials 31 --compute-scores --score-split test --skip-ct --batch 8192 \
+        --num-trials 31 --compute-scores --score-split test --skip-ct --batch 8192 \
         --out $OUT/baselines/score_$o; echo "wall_s score $o $((SECONDS - t0))" ) > $OUT/score_$o.log 2>&1 &
   done
   wait
@@ -28,6 +29,23 @@ throughput_rest() {
   local rem=$(($1 - SECONDS)); echo "throughput with ${rem} s left"
   [ $rem -gt 40 ] && timeout $rem python3 benchmarks/throughput.py --objects drill tape donut bottle hammer \
     --batch-sizes 65536 --steps 20 --repeats 2 --out $OUT/throughput.json 2>&1 | w throughput.log
+}
+# Table II for all five objects: ten processes (object x {C, -C}) share the GPU, each trains for $2 wall-clock
+# seconds (compile included; --train-time-limit) with $1 envs, then is tested on every test pre-grasp.
+# Merge afterwards: python -m train.experiments --table 2 --merge <the ten folders> --out results/table2/...
+# Do not run the baselines beside it: with twenty processes on one H200 (2026-12-13) the first iteration took
+# 140-190 s and 300 s of training gave 6-21 iterations.
+table2_all() {
+  for o in $OBJS; do for c in C -C; do
+    ( t0=$SECONDS; timeout $3 python3 -m train.experiments --table 2 --objects $o --preset short \
+        --num-envs $1 --iterations 400 --train-time-limit $2 --max-kl 0.01 --checkpoint-every 10 \
+        --columns="$c" --out $OUT/table2/$o$c; echo "wall_s $o $c $((SECONDS - t0))" ) > $OUT/table2_$o$c.log 2>&1 &
+  done; done
+  wait
+  grep -h -v -i warp $OUT/table2_*.log | grep "wall_s\\|iteration(s)\\|: [0-9.]* \\[\\|rror" | tail -n 60
+  local done_dirs=$(ls -d $OUT/table2/*/table2.json 2>/dev/null | xargs -r -n1 dirname)
+  [ -n "$done_dirs" ] && python3 -m train.experiments --table 2 --merge $done_dirs --out $OUT/table2_merged \
+    2>&1 | grep -v -i warp | tail -n 30
 }
 case "${1:-speed}" in
 speed)
@@ -57,11 +75,15 @@ table2)
   obj=${2:-drill}; iters=${3:-40}
   for c in C -C; do
     ( t0=$SECONDS; timeout 560 python3 -m train.experiments --table 2 --objects $obj --preset short \
-        --num-envs 2048 --iterations $iters --max-kl 0.01 --columns "$c" --out $OUT/table2/$obj/col$c
+        --num-envs 2048 --iterations $iters --max-kl 0.01 --columns="$c" --out $OUT/table2/$obj/col$c
       echo "wall_s $c $((SECONDS - t0))" ) > $OUT/table2_$obj$c.log 2>&1 &
   done
   wait
   grep -h -v -i warp $OUT/table2_*.log | tail -n 80
+  ;;
+table2all)
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false
+  table2_all ${2:-1024} ${3:-330} 580
   ;;
 main)
   # The one-call version when device time is short: baselines pass (issue 4), then env throughput (issue 7).
@@ -87,4 +109,7 @@ throughput)
   ;;
 *) echo "unknown stage $1"; exit 2;;
 esac
+# At most 8 files come back from $OUT (device README, Limits): everything travels as one archive.
+( cd "$OUT" && tar czf /tmp/session.tgz . && find "$OUT" -mindepth 1 -delete && mv /tmp/session.tgz "$OUT/session.tgz" )
+ls -la "$OUT"
 true

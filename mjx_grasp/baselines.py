@@ -22,11 +22,13 @@ pre-grasps whose score exceeds 0.5. One trial:
   grasp). The stored pre-grasps themselves are reachable this way (the generator checks it), so a noise-free
   trial starts exactly at its pre-grasp;
 - closing: constant action (1, 1, 1, 0) (full flexion torque, spread motor off) for the whole episode of the
-  chosen preset (``--episode-steps`` overrides its length), then the environment's drop test. The session
-  scripts score with 200 steps (2 s: the hand closes in about 1 s, then settles), Kappler's "close, then test"
-  protocol; CT keeps the paper's 10 s episode, the same as the learned policies'. Over 10 s of full torque a free
-  (gravity-off) object is often squeezed out: in C MuJoCo full-torque CT holds 33 % of the drill's pre-grasps
-  after 1 s of closing and 21 % after 10 s (benchmarks/RESULTS.md, solver fidelity);
+  chosen preset (``--episode-steps`` overrides its length), then the environment's drop test. The stored
+  scores (assets/pregrasps, test split, H200 2026-12-13) use the paper preset's 10 s episode, the same episode
+  as CT and the learned policies. A shorter closing (``--episode-steps 200``: 2 s, Kappler's "close, then
+  test") scores higher, since over 10 s of full torque a free (gravity-off) object is often squeezed out:
+  measured on the H200, P>0.5 on the test split with 2 s / 10 s: bottle 7.3 / 0.7 %, drill 9.3 / 4.7 %,
+  hammer 41.3 / 32.7 %, donut 0.7 / 0.7 % (in C MuJoCo full-torque CT holds 33 % of the drill's pre-grasps
+  after 1 s of closing and 21 % after 10 s; benchmarks/RESULTS.md, solver fidelity);
 - success ("held"): the drop test passes, i.e. the object's centre of mass stays within ``drop_radius``
   (2.5 cm) of where it was after closing while 12 N push it along its "up" for ``drop_duration`` (0.5 s) and
   then down for as long, and the scene never went numerically unstable.

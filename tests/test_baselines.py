@@ -160,7 +160,8 @@ def test_ct_runs(hold_and_miss):
 
 @pytest.mark.slow
 def test_score_and_store(tmp_path):
-    pset = P.load("donut")
+    stored = P.load("donut")
+    pset = stored.with_scores(np.full(len(stored), np.nan))   # unscored: the committed file holds scores
     P.save(pset, tmp_path)
     out = B.score_and_store("donut", np.array([0, 1]), tmp_path, num_trials=4, preset="tiny", batch=BATCH,
                             **EPISODE)

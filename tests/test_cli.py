@@ -14,7 +14,7 @@ TINY = ["--objects", "donut", "--preset", "tiny", "--num-envs", "4", "--no-progr
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
     out = tmp_path_factory.mktemp("full")
-    summary = cli.main(TINY + ["--iterations", "3", "--eval-max", "16", "--out", str(out)])
+    summary = cli.main(TINY + ["--iterations", "3", "--eval-max", "16", "--time-limit", "100000", "--out", str(out)])
     return out, summary
 
 
@@ -34,6 +34,7 @@ def test_cli_writes_checkpoint_csv_plot_and_eval(uninterrupted):
     # the untrained policy is evaluated on the same pre-grasps, for the "before -> after" line
     (before,) = summary["test_untrained"]
     assert before["n"] == res["n"] and before["object"] == res["object"]
+    assert summary["iterations_done"] == 3   # --time-limit not reached
 
 
 @pytest.mark.slow

@@ -85,6 +85,58 @@ def test_outputs_of_a_synthetic_table(tmp_path, table):
     assert len(result["verdicts"]["contacts >= no contacts"]["pairs"]) == 2 * (2 if table == 3 else 1)
 
 
+_SETTINGS = {"preset": "short", "episode_steps": 100, "drop_duration_s": 0.5, "iterations": 40,
+             "trpo_preset": "baselines", "max_kl": 0.01, "seeds": 1, "seed": 0, "device": "gpu:H200", "quick": False,
+             "pregrasps": 100, "envs_per_pregrasp": 32, "table1_split": "test", "num_envs": 1024,
+             "ct_max_train": None, "max_test": None, "train_time_limit": 300.0}
+
+
+def test_merge_takes_each_learned_cell_from_the_run_that_trained_it(tmp_path):
+    """One process per object and column (the GPU session's layout), merged into one Table II."""
+    full = _synthetic(2)
+    for name in ("drill", "donut"):
+        for col in ("C", "-C"):
+            rows = {name: {"pregrasp_ids": full["rows"][name]["pregrasp_ids"],
+                           "cells": {c: (ex.Cell(c, paper=cell.paper, note="not run (--columns)", skipped=True)
+                                         if c in ex.LEARNED[2] and c != col else cell)
+                                     for c, cell in full["rows"][name]["cells"].items()}}}
+            part = {"table": 2, "title": ex.TITLES[2], "rows": rows, "seconds": 2.0,
+                    "verdicts": ex.verdicts(2, rows)}
+            ex.write_table(tmp_path / f"{name}{col}", 2, part, {**_SETTINGS, "objects": [name], "columns": [col]})
+    sources = [tmp_path / f"{n}{c}" for n in ("drill", "donut") for c in ("C", "-C")]
+    merged = ex.merge(2, sources, tmp_path / "all", rescore=False)
+    assert list(merged["rows"]) == ["donut", "drill"]                       # the paper's row order
+    for name in ("donut", "drill"):
+        for col, cell in full["rows"][name]["cells"].items():
+            got = merged["rows"][name]["cells"][col]
+            assert (got.k, got.n, got.skipped) == (cell.k, cell.n, False), (name, col)
+    assert merged["verdicts"] == full["verdicts"]
+    data = json.loads((tmp_path / "all" / "table2.json").read_text())
+    assert data["settings"]["objects"] == ["donut", "drill"] and len(data["settings"]["merged_from"]) == 4
+    assert "not run" not in (tmp_path / "all" / "table2.md").read_text()
+    # rescore: P>0.5 from the physics scores stored in the pre-grasp files now.
+    from mjx_grasp import baselines, pregrasps
+
+    rescored = ex.merge(2, sources, tmp_path / "rescored")
+    k, n, missing = baselines.p_above(pregrasps.load("drill"), np.arange(40))
+    got = rescored["rows"]["drill"]["cells"]["P>0.5"]
+    assert (got.k, got.n, got.detail["missing_scores"]) == (k, n, missing)
+    assert rescored["rows"]["drill"]["cells"]["CT"].k == full["rows"]["drill"]["cells"]["CT"].k
+    # Runs of other settings, or with disagreeing baselines, are not one table.
+    other = json.loads((tmp_path / "drillC" / "table2.json").read_text())
+    other["settings"]["iterations"] = 41
+    (tmp_path / "drillC" / "table2.json").write_text(json.dumps(other))
+    with pytest.raises(ValueError, match="iterations"):
+        ex.merge(2, sources, tmp_path / "bad", rescore=False)
+    other["settings"]["iterations"] = 40
+    other["rows"]["drill"]["cells"]["CT"]["k"] += 1
+    (tmp_path / "drillC" / "table2.json").write_text(json.dumps(other))
+    with pytest.raises(ValueError, match="baselines differ"):
+        ex.merge(2, sources, tmp_path / "bad", rescore=False)
+    with pytest.raises(ValueError, match="not found"):
+        ex.merge(2, [tmp_path / "nowhere"], tmp_path / "bad")
+
+
 def test_paper_numbers_are_spec_s1():
     assert ex.PAPER[1]["donut"] == {"P>0.5": 37, "CT": 57, "-C": 81, "C": 91}
     assert ex.PAPER[2]["drill"]["C"] == 25.6 and ex.PAPER[3]["tape"]["C N"] == 44.4
@@ -106,7 +158,7 @@ COLUMNS = ("C", "C -N", "C N")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("experiments")
     cmd = [sys.executable, "-m", "train.experiments", "--table", "1", "2", "3", "--quick", "--out", str(out),
-           "--columns", *COLUMNS]
+           "--columns", *COLUMNS, "--train-time-limit", "100000"]
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, f"{' '.join(cmd)} failed:\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}"
     return out, r.stdout
@@ -138,6 +190,7 @@ def test_quick_table_end_to_end(quick_run, table):
         if col not in ex.BASELINE_COLUMNS:
             assert c["seeds"] == 1
             assert c["training"]["iterations"] == ex.QUICK.iterations and c["training"]["wall_s"] > 0
+            assert c["training"]["iterations_done"] == ex.QUICK.iterations   # the time limit was not reached
     verdicts = data["verdicts"]
     assert all(p["verdict"] == "n/a" for p in verdicts["contacts >= no contacts"]["pairs"])   # -C not run
     assert {p["verdict"] for p in verdicts["learned > CT"]["pairs"]} <= {
@@ -155,6 +208,7 @@ def test_quick_table_end_to_end(quick_run, table):
     md = (out / f"table{table}.md").read_text()
     assert "| donut |" in md and "paper" in md
     assert data["settings"]["device"].startswith("cpu") and data["settings"]["preset"] == "tiny"
+    assert data["settings"]["train_time_limit"] == 100000
     # Every training folder can be loaded by train.render.
     for c in cells.values():
         if "training" in c:

@@ -288,6 +288,15 @@ def test_resume_equals_uninterrupted(tmp_path):
     for name in full_history:
         np.testing.assert_array_equal(resumed_history[name], full_history[name], err_msg=name)
     assert [s for s, _ in ckpt.list_checkpoints(tmp_path / "b")] == [2, 4]
+    # A wall-clock limit stops after the first call past it, checkpoints there (off the every-2 grid), and a
+    # resumed run continues to the uninterrupted result.
+    cut, cut_history = train(SMALL, CONFIG, seed=1, iterations=4, checkpoint_dir=tmp_path / "c",
+                             checkpoint_every=2, time_limit_s=1e-6)
+    assert int(cut.iteration) == 1 and len(cut_history["episode_return"]) == 1
+    assert [s for s, _ in ckpt.list_checkpoints(tmp_path / "c")] == [1]
+    timed, _ = train(SMALL, CONFIG, seed=1, iterations=4, checkpoint_dir=tmp_path / "c", checkpoint_every=2,
+                     resume=True)
+    _assert_trees_equal(timed, full)
     # Two iterations fused in one jitted scan: the same computation, up to XLA's fusion choices.
     fused, fused_history = train(SMALL, CONFIG, seed=1, iterations=4, iterations_per_call=2)
     _assert_trees_close(fused, full, tol=1e-5)

@@ -54,6 +54,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR (its settings)")
     p.add_argument("--checkpoint-every", type=int, default=10)
     p.add_argument("--iterations-per-call", type=int, default=1, help="iterations fused into one jitted call")
+    p.add_argument("--time-limit", type=float, default=None, metavar="S",
+                   help="stop training after S wall-clock s (compile included), checkpoint, then evaluate")
     p.add_argument("--eval", action=argparse.BooleanOptionalAction, default=True,
                    help="evaluate on the test split at the end (default: on)")
     p.add_argument("--eval-max", type=int, default=None,
@@ -87,7 +89,7 @@ def _resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Name
             p.error(f"--resume {a.resume}: no args.json there (not a training output directory)")
         # The saved flags define the run; these only steer this invocation and may be given anew.
         steering = {k: getattr(a, k) for k in ("iterations", "eval", "eval_max", "checkpoint_every",
-                                                 "iterations_per_call", "no_progress")}
+                                                 "iterations_per_call", "no_progress", "time_limit")}
         defaults = vars(p.parse_args([]))
         a = argparse.Namespace(**{**vars(a), **json.loads(saved.read_text()), "resume": a.resume})
         a.out = a.resume
@@ -111,6 +113,8 @@ def _resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Name
         p.error(f"--num-envs {a.num_envs} must be a multiple of the number of objects ({len(a.objects)})")
     if a.max_kl is not None and not a.max_kl > 0:
         p.error("--max-kl must be > 0")
+    if a.time_limit is not None and not a.time_limit > 0:
+        p.error("--time-limit must be > 0 seconds")
     from train import sharding  # the batch B = K * M envs, split over the devices (train/sharding.py)
 
     layout = (a.num_envs * a.num_runs, a.num_runs, len(a.objects))
@@ -249,7 +253,8 @@ def run(a: argparse.Namespace) -> dict:
     state, history = trpo.train(env, config, num_runs=a.num_runs, seed=a.seed, iterations=a.iterations,
                                 log_fn=log_fn, checkpoint_dir=out / "checkpoints",
                                 checkpoint_every=a.checkpoint_every, resume=bool(a.resume),
-                                iterations_per_call=a.iterations_per_call, mesh=sharding.make_mesh(a.devices))
+                                iterations_per_call=a.iterations_per_call, mesh=sharding.make_mesh(a.devices),
+                                time_limit_s=a.time_limit)
     train_s = time.perf_counter() - t_start
     if bar is not None:
         bar.close()
@@ -262,7 +267,8 @@ def run(a: argparse.Namespace) -> dict:
         except ImportError as e:  # matplotlib is optional on a bare accelerator image
             logging.warning("no learning-curve plot: %s", e)
     summary = {"objects": a.objects, "contacts": a.contacts, "noise": a.noise, "preset": a.preset,
-               "num_envs": a.num_envs, "num_runs": a.num_runs, "iterations": a.iterations, "train_wall_s": train_s,
+               "num_envs": a.num_envs, "num_runs": a.num_runs, "iterations": a.iterations,
+               "iterations_done": int(state.iteration), "train_wall_s": train_s,
                "device": f"{device.platform}:{getattr(device, 'device_kind', '')}"}
     if history:
         summary["final_train_success"] = float(np.mean(history["success"][-1])) if "success" in history else None

@@ -53,6 +53,12 @@ held, CT actions, per-training wall-clock), and ``runs/<kind>/<object>-<variant>
 Trainings are resumed from their checkpoints (``--no-resume`` refuses existing ones): a run that is cut off
 continues where it stopped, and a finished one is reused without training.
 
+Fixed device budgets: ``--train-time-limit S`` stops each training after S wall-clock seconds (compile
+included) with a checkpoint and tests what it learned; the tables state the iterations done next to those asked.
+``--merge DIR ... --out OUT`` writes one table from several runs' ``table<N>.json`` (e.g. one process per object
+and column sharing a GPU, ``benchmarks/gpu_session.sh table2all``), refusing runs of different settings or with
+disagreeing baseline cells (`merge`).
+
 Sizes. Defaults are the paper's, for a GPU: ``--preset paper``; Tables II/III ``--num-envs 4096`` envs per policy,
 ``--iterations 100``; Table I ``--pregrasps 100 --envs-per-pregrasp 32``, ``--iterations 100``. ``--quick`` is the
 same code path at CPU size: preset ``tiny``, object ``donut`` unless given, 8 envs per policy, 2 pre-grasps x 4
@@ -184,6 +190,9 @@ def parser() -> argparse.ArgumentParser:
                    help="Tables II/III: evaluate on the first K test pre-grasps only (default all; quick 16)")
     p.add_argument("--ct-batch", type=int, default=4096, help="most scenes in one CT rollout")
     p.add_argument("--checkpoint-every", type=int, default=10)
+    p.add_argument("--train-time-limit", type=float, default=None, metavar="S",
+                   help="stop each training after S wall-clock s (compile included) with a checkpoint, then test "
+                        "what it learned; the tables state the iterations done (default: no limit)")
     p.add_argument("--iterations-per-call", type=int, default=1, help="TRPO iterations fused into one jitted call")
     p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="continue (or reuse) trainings found under --out (default on)")
@@ -191,6 +200,8 @@ def parser() -> argparse.ArgumentParser:
                    help="XLA fast-compile mode (default off; quick: on)")
     p.add_argument("--jax-cache", default=str(REPO / ".jax_cache"),
                    help="persistent XLA compilation cache ('' to disable)")
+    p.add_argument("--merge", nargs="+", default=None, metavar="DIR",
+                   help="write one table under --out from these runs' table<N>.json (no training; see merge())")
     return p
 
 
@@ -212,6 +223,8 @@ def resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Names
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if a.max_kl is not None and not a.max_kl > 0:
         p.error("--max-kl must be > 0")
+    if a.train_time_limit is not None and not a.train_time_limit > 0:
+        p.error("--train-time-limit must be > 0 seconds")
     known = {c for t in LEARNED.values() for c in t}
     if a.columns is not None and not set(a.columns) <= known:
         p.error(f"unknown --columns {sorted(set(a.columns) - known)}: expected some of {sorted(known)}")
@@ -292,6 +305,19 @@ def learned_cell(column: str, per_seed_success: Sequence[np.ndarray], ids: np.nd
     held = [[int(i) for i in np.asarray(ids)[np.asarray(s, bool)]] for s in per_seed_success]
     return Cell(column, k=sum(k for k, _ in per_seed), n=sum(n for _, n in per_seed), per_seed=per_seed,
                 paper=paper, detail={"held_ids_per_seed": held, **detail})
+
+
+def p_cell(pset, ids: np.ndarray, paper: float | None) -> Cell:
+    """The P>0.5 column: share of pre-grasps ``ids`` whose stored physics score is > 0.5."""
+    from mjx_grasp import baselines
+
+    k, n, missing = baselines.p_above(pset, ids)
+    note = ""
+    if missing:
+        note = (f"{missing} of {len(ids)} pre-grasps have no physics score (run python -m mjx_grasp.baselines "
+                f"--compute-scores)")
+    return Cell("P>0.5", k=k, n=n, per_seed=[(k, n)] if n else [], paper=paper, note=note,
+                detail={"missing_scores": missing})
 
 
 def compare(a: Cell, b: Cell) -> str:
@@ -389,7 +415,8 @@ class Runner:
         state, history = trpo.train(env, self.config, num_runs=num_runs, seed=a.seed, iterations=a.iterations,
                                     log_fn=log_fn, checkpoint_dir=ckpt_dir, checkpoint_every=a.checkpoint_every,
                                     keep_checkpoints=2, resume=a.resume,
-                                    iterations_per_call=a.iterations_per_call)
+                                    iterations_per_call=a.iterations_per_call,
+                                    time_limit_s=a.train_time_limit)
         wall = time.perf_counter() - t_start
         earlier = 0.0
         if times and len(times) < a.iterations and (run_dir / "summary.json").exists():  # resumed mid-way
@@ -398,7 +425,8 @@ class Runner:
             earlier = float(json.loads((run_dir / "summary.json").read_text()).get("wall_s_all_calls", 0.0)) - wall
         record = {
             "label": label, "run_dir": str(run_dir), "num_runs": num_runs, "num_envs": env.num_envs,
-            "iterations": a.iterations, "iterations_this_call": len(times), "wall_s": round(wall, 2),
+            "iterations": a.iterations, "iterations_done": int(state.iteration),
+            "iterations_this_call": len(times), "wall_s": round(wall, 2),
             "wall_s_all_calls": round(earlier + wall, 2),
             "first_iteration_s": round(times[0], 2) if times else None,
             "mean_iteration_s_after_first": round(float(np.mean(times[1:])), 3) if len(times) > 1 else None,
@@ -458,15 +486,7 @@ class Runner:
                                             "ct_grid": ct["info"]["grid"]})
 
     def p_cell(self, name: str, ids: np.ndarray, paper: float | None) -> Cell:
-        from mjx_grasp import baselines
-
-        k, n, missing = baselines.p_above(self.pset(name), ids)
-        note = ""
-        if missing:
-            note = (f"{missing} of {len(ids)} pre-grasps have no physics score (run python -m mjx_grasp.baselines "
-                    f"--compute-scores)")
-        return Cell("P>0.5", k=k, n=n, per_seed=[(k, n)] if n else [], paper=paper, note=note,
-                    detail={"missing_scores": missing})
+        return p_cell(self.pset(name), ids, paper)
 
     # -- Table I ----------------------------------------------------------------------------------------------
     def table1_ids(self, name: str) -> np.ndarray:
@@ -691,7 +711,7 @@ def markdown(result: dict, settings: dict) -> str:
         for p in v["pairs"]:
             lines.append(f"  - {p['text']}")
     lines += ["", "A difference whose intervals overlap is 'not resolved'.", "",
-              "## Trainings", "", "| training | runs | envs | iterations (this call) | wall s (all calls) | first iteration s "
+              "## Trainings", "", "| training | runs | envs | iterations done / asked (this call) | wall s (all calls) | first iteration s "
               "(compile) | s / iteration after | device |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
     seen = set()
     for row in result["rows"].values():
@@ -707,7 +727,9 @@ def markdown(result: dict, settings: dict) -> str:
 
 def _settings_line(table: int, s: dict) -> str:
     common = (f"Preset `{s['preset']}` ({s['episode_steps']} policy steps + 2 x {s['drop_duration_s']} s drop test), "
-              f"{s['iterations']} TRPO iterations (`{s['trpo_preset']}`"
+              f"{s['iterations']} TRPO iterations"
+              + (f" or {s['train_time_limit']:.0f} s a training, whichever ends first" if s.get("train_time_limit")
+                 else "") + f" (`{s['trpo_preset']}`"
               + (f", max_kl {s['max_kl']}" if s.get("max_kl") else "") + f"), {s['seeds']} seed(s) from "
               f"{s['seed']}, device {s['device']}"
               + (", quick (CPU-sized) run" if s.get("quick") else ""))
@@ -813,12 +835,98 @@ def print_summary(result: dict) -> None:
             print(f"    {p['text']}")
 
 
+# ----------------------------------------------------------------------------------------------------- merge
+
+# Settings that must agree for cells of several runs to share one table (objects and columns may differ).
+_MERGE_KEYS = ("preset", "iterations", "num_envs", "pregrasps", "envs_per_pregrasp", "table1_split", "seeds",
+               "seed", "trpo_preset", "max_kl", "ct_max_train", "max_test", "train_time_limit", "episode_steps",
+               "drop_duration_s")
+
+
+def _cell_from_dict(d: dict) -> Cell:
+    base = {"column", "pct", "ci95_low", "ci95_high", "k", "n", "seeds", "per_seed", "paper_pct", "note", "skipped"}
+    return Cell(d["column"], k=int(d["k"]), n=int(d["n"]), per_seed=[tuple(x) for x in d["per_seed"]],
+                paper=d.get("paper_pct"), note=d.get("note", ""), skipped=bool(d.get("skipped", False)),
+                detail={k: v for k, v in d.items() if k not in base})
+
+
+def merge(table: int, sources: Sequence[str | os.PathLike], out: str | os.PathLike, rescore: bool = True) -> dict:
+    """One table from several runs' ``table<N>.json`` (e.g. one process per object and column on a GPU).
+
+    A learned cell is taken from the run that trained it (a run's "not run" cells are ignored); the CT cells of
+    an object must agree between runs (CT is deterministic), and the runs must share the settings in
+    ``_MERGE_KEYS``: otherwise ValueError. P>0.5 is recomputed from the physics scores stored in the pre-grasp
+    files now (``pregrasps.load``; with ``rescore=False`` taken from the runs, which must agree): a score pass
+    that ran beside the trainings fills it. Verdicts are recomputed; rows follow the paper's order.
+    """
+    from mjx_grasp import pregrasps
+    from mjx_grasp.objects import OBJECTS
+
+    loaded = []
+    for src in sources:
+        path = Path(src) / f"table{table}.json"
+        if not path.exists():
+            raise ValueError(f"{path}: not found (a run that did not finish writes no table)")
+        loaded.append((path, json.loads(path.read_text())))
+    ref_path, ref = loaded[0]
+    rows: dict[str, dict] = {}
+    for path, res in loaded:
+        for key in _MERGE_KEYS:
+            if res["settings"].get(key) != ref["settings"].get(key):
+                raise ValueError(f"{path}: {key} = {res['settings'].get(key)!r}, but {ref_path} has "
+                                 f"{ref['settings'].get(key)!r}: not one table")
+        for name, row in res["rows"].items():
+            cells = {c: _cell_from_dict(d) for c, d in row["cells"].items()}
+            if name not in rows:
+                rows[name] = {"pregrasp_ids": row["pregrasp_ids"], "cells": cells}
+                continue
+            have = rows[name]["cells"]
+            if row["pregrasp_ids"] != rows[name]["pregrasp_ids"]:
+                raise ValueError(f"{path}: {name} was tested on other pre-grasps than in an earlier run")
+            for c, cell in cells.items():
+                if c in LEARNED[table]:
+                    if not cell.skipped:
+                        if not have[c].skipped:
+                            raise ValueError(f"{path}: {name} {c} was trained by two runs")
+                        have[c] = cell
+                elif (c != "P>0.5" or not rescore) and (cell.k, cell.n) != (have[c].k, have[c].n):
+                    raise ValueError(f"{path}: {name} {c} = {cell.k}/{cell.n}, another run has "
+                                     f"{have[c].k}/{have[c].n}: the baselines differ")
+    rows = {name: rows[name] for name in OBJECTS if name in rows}
+    if rescore:
+        for name, row in rows.items():
+            row["cells"]["P>0.5"] = p_cell(pregrasps.load(name), np.asarray(row["pregrasp_ids"]),
+                                           row["cells"]["P>0.5"].paper)
+    settings = dict(ref["settings"])
+    settings["objects"] = list(rows)
+    settings["merged_from"] = [str(p.parent) for p, _ in loaded]
+    settings["device"] = " / ".join(sorted({r["settings"].get("device", "?") for _, r in loaded}))
+    result = {"table": table, "title": TITLES[table], "rows": rows,
+              "seconds": round(sum(float(r.get("seconds", 0.0)) for _, r in loaded), 1)}
+    result["verdicts"] = verdicts(table, rows)
+    write_table(Path(out), table, result, settings)
+    return result
+
+
 # ------------------------------------------------------------------------------------------------------ main
 
 
 def main(argv: Sequence[str] | None = None) -> dict[int, dict]:
     p = parser()
     a = p.parse_args(argv)
+    if a.merge is not None:
+        if a.out is None:
+            p.error("--merge needs --out")
+        results = {}
+        for t in sorted(set(a.table)):
+            try:
+                results[t] = merge(t, a.merge, a.out)
+            except ValueError as e:
+                print(f"error: {e}", file=sys.stderr)
+                sys.exit(2)
+            print_summary(results[t])
+        print(f"\nwrote the merged table(s) under {a.out}", flush=True)
+        return results
     import jax
 
     if a.jax_cache:

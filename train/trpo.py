@@ -30,6 +30,7 @@ import functools
 import json
 import logging
 import os
+import time
 from typing import Any, Callable
 
 import jax
@@ -617,6 +618,7 @@ def train(
     resume: bool = False,
     iterations_per_call: int = 1,
     mesh: jax.sharding.Mesh | None = None,
+    time_limit_s: float | None = None,
 ) -> tuple[TrainState, dict[str, np.ndarray]]:
     """Train `num_runs` independent policies on `env` until `iterations` iterations are complete in total.
 
@@ -626,11 +628,16 @@ def train(
     latest one is continued exactly (a damaged or mismatching one raises CheckpointError). Up to
     `iterations_per_call` iterations run in one jitted call (fewer host round trips; calls never straddle a
     checkpoint). `mesh` (train.sharding.make_mesh; None: one device) splits the env batch over its devices, the
-    learner state replicated (data-parallel, the same result up to round-off). Returns the final state and the
-    history {name: [iterations, K]}.
+    learner state replicated (data-parallel, the same result up to round-off). `time_limit_s` (wall-clock
+    seconds from this call's start, compile included) stops early after the first call that ends past it, with a
+    checkpoint there (a later call with `resume` continues it): what a fixed device budget can train. Returns the
+    final state and the history {name: [iterations done, K]} (fewer than `iterations` rows when stopped early).
     """
     if iterations_per_call < 1 or checkpoint_every < 1:
         raise ValueError("iterations_per_call and checkpoint_every must be >= 1")
+    if time_limit_s is not None and not time_limit_s > 0:
+        raise ValueError(f"time_limit_s must be > 0 seconds, got {time_limit_s}")
+    t_start = time.monotonic()
     state = init_state(env, config, num_runs, seed)
     env = sharding.shard_env(env, sharding.make_mesh(1) if mesh is None else mesh, num_runs)
     meta = _meta(env, config, num_runs, seed)
@@ -659,9 +666,14 @@ def train(
             if log_fn is not None:
                 log_fn(done + j, row)
         done += n
-        if checkpoint_dir is not None and (done % checkpoint_every == 0 or done == iterations):
+        out_of_time = time_limit_s is not None and time.monotonic() - t_start > time_limit_s and done < iterations
+        if checkpoint_dir is not None and (done % checkpoint_every == 0 or done == iterations or out_of_time):
             stacked = {name: np.stack(v) for name, v in history.items()}
             ckpt.save(checkpoint_dir, done, state, meta, stacked, keep=keep_checkpoints)
+        if out_of_time:
+            log.warning("time limit of %.0f s reached: stopping after iteration %d of %d", time_limit_s, done,
+                        iterations)
+            break
     state = jax.device_put(state, env.mesh.devices.flat[0])  # one copy, usable with any env (evaluate, act)
     return state, {name: np.stack(v) for name, v in history.items()}
 
