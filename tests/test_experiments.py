@@ -113,6 +113,7 @@ def test_merge_takes_each_learned_cell_from_the_run_that_trained_it(tmp_path):
     assert merged["verdicts"] == full["verdicts"]
     data = json.loads((tmp_path / "all" / "table2.json").read_text())
     assert data["settings"]["objects"] == ["donut", "drill"] and len(data["settings"]["merged_from"]) == 4
+    assert data["settings"]["columns"] == ["-C", "C"]
     assert "not run" not in (tmp_path / "all" / "table2.md").read_text()
     # rescore: P>0.5 from the physics scores stored in the pre-grasp files now.
     from mjx_grasp import baselines, pregrasps

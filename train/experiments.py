@@ -899,6 +899,8 @@ def merge(table: int, sources: Sequence[str | os.PathLike], out: str | os.PathLi
                                            row["cells"]["P>0.5"].paper)
     settings = dict(ref["settings"])
     settings["objects"] = list(rows)
+    settings["columns"] = [c for c in LEARNED[table]
+                           if any(not r["cells"][c].skipped for r in rows.values())]   # trained in some run
     settings["merged_from"] = [str(p.parent) for p, _ in loaded]
     settings["device"] = " / ".join(sorted({r["settings"].get("device", "?") for _, r in loaded}))
     result = {"table": table, "title": TITLES[table], "rows": rows,
