@@ -6,6 +6,10 @@ stored pre-grasps with a constant closing torque, timed for named variants of th
 - ``default``: ``SceneConfig()`` as shipped;
 - ``iter<N>_ls<M>``: Newton with N iterations and M line-search steps;
 - ``nopalm``: the palm box's contact pairs removed (not a valid scene: it shows what the palm pairs cost);
+- ``palmplane``: ``SceneConfig(palm_collision="plane")``, the palm's pairs on a plane at its contact surface (a
+  candidate lever: plane collisions are MJX's cheapest; a half-space also blocks what would pass beside the
+  palm, so its outcomes must be checked: ``benchmarks/solver_fidelity.py --settings 2/4:plane``); suffixes ``_nopalm`` / ``_palmplane`` combine
+  with ``iter<N>_ls<M>``;
 - stages of the default step: ``collision`` (kinematics + collision), ``position`` (``mjx.fwd_position``: also
   inertia, factorisation, constraint rows), so the solver's share is ``step - position``.
 
@@ -43,16 +47,21 @@ CLOSING = np.array([0.6, 0.6, 0.6, 0.0], np.float32)
 
 
 def _variant(name: str) -> tuple[scene_lib.SceneConfig, bool]:
-    """(scene config, drop palm pairs) of a variant name."""
+    """(scene config, drop the palm's pairs) of a variant name."""
     cfg = scene_lib.SceneConfig()
     if name in ("default", "stages"):
         return cfg, False
     if name == "nopalm":
         return cfg, True
-    m = re.fullmatch(r"iter(\d+)_ls(\d+)(_nopalm)?", name)
+    if name == "palmplane":
+        return dataclasses.replace(cfg, palm_collision="plane"), False
+    m = re.fullmatch(r"iter(\d+)_ls(\d+)(_nopalm|_palmplane)?", name)
     if not m:
         raise ValueError(f"unknown variant {name!r}")
-    return dataclasses.replace(cfg, solver_iterations=int(m[1]), ls_iterations=int(m[2])), bool(m[3])
+    cfg = dataclasses.replace(cfg, solver_iterations=int(m[1]), ls_iterations=int(m[2]))
+    if m[3] == "_palmplane":
+        cfg = dataclasses.replace(cfg, palm_collision="plane")
+    return cfg, m[3] == "_nopalm"
 
 
 def _model(name: str, cfg: scene_lib.SceneConfig, drop_palm: bool) -> mujoco.MjModel:

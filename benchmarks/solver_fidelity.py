@@ -10,6 +10,7 @@ iteration caps) and a CPU can afford hundreds of full episodes in seconds.
 
     python benchmarks/solver_fidelity.py --objects all --num 100 --settings 1/4 2/4 4/8
     python benchmarks/solver_fidelity.py --split test --num 1000 --steps 1000 --ref 2/4 --settings   # CT, C MuJoCo
+    python benchmarks/solver_fidelity.py --split test --num 150 --steps 1000 --ref 2/4 --settings 2/4:plane
     python benchmarks/solver_fidelity.py --tiny
 """
 
@@ -65,12 +66,24 @@ def episode_outcomes(name: str, cfg: scene_lib.SceneConfig, ids: np.ndarray, ste
     return np.array(held), np.array(worst_all)
 
 
+def setting_config(setting: str, base: scene_lib.SceneConfig) -> scene_lib.SceneConfig:
+    """``"IT/LS"`` (Newton iterations / line-search iterations) or ``"IT/LS:plane"`` (and the palm's pairs on a
+    plane, ``SceneConfig.palm_collision``) as a scene config."""
+    solver, _, palm = setting.partition(":")
+    try:
+        it, ls = (int(x) for x in solver.split("/"))
+    except ValueError:
+        raise ValueError(f"setting {setting!r}: expected IT/LS or IT/LS:plane") from None
+    return dataclasses.replace(base, solver_iterations=it, ls_iterations=ls, palm_collision=palm or "box")
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--objects", nargs="+", default=["all"])
     p.add_argument("--num", type=int, default=100, help="pre-grasps per object")
     p.add_argument("--steps", type=int, default=100, help="closing control steps (10 ms) before the drop test")
-    p.add_argument("--settings", nargs="*", default=["1/4", "2/4", "4/8"], help="iterations/ls_iterations")
+    p.add_argument("--settings", nargs="*", default=["1/4", "2/4", "4/8"],
+                   help="iterations/ls_iterations, optionally ':plane' (the palm's pairs on a plane)")
     p.add_argument("--split", default="all", choices=["train", "test", "all"], help="pre-grasps to run")
     p.add_argument("--ref", default="100/50", help="reference (converged) setting")
     p.add_argument("--action", nargs=4, type=float, default=[1.0, 1.0, 1.0, 0.0])
@@ -91,8 +104,7 @@ def main(argv: list[str] | None = None) -> dict:
         ids = pregrasps_lib.load(name).split(a.split)[:a.num]
         res = {}
         for s in [a.ref] + a.settings:
-            it, ls = (int(x) for x in s.split("/"))
-            cfg = dataclasses.replace(base, solver_iterations=it, ls_iterations=ls)
+            cfg = setting_config(s, base)
             t0 = time.perf_counter()
             res[s] = episode_outcomes(name, cfg, ids, a.steps, np.array(a.action), env_cfg)
             dt = time.perf_counter() - t0

@@ -29,6 +29,7 @@ from mjx_grasp import hand as hand_lib
 from mjx_grasp import objects as objects_lib
 
 OBJECT_BODY = "object"
+PALM_PLANE = "palm_plane"   # the plane geom of SceneConfig(palm_collision="plane")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,19 +46,32 @@ class SceneConfig:
     margin: float = 0.0                # m, contact margin of every pair
     torsional_friction: float = 0.005  # condim 3 ignores these two; kept for a condim 4/6 variant
     rolling_friction: float = 0.0001
+    # What the object collides with at the palm: "box" (the palm box, as shipped) or "plane" (a half-space at
+    # the palm's contact surface: MJX's cheapest collisions, but it also stops what would pass beside the palm;
+    # a speed-lever candidate measured by benchmarks/physics_ablation.py and benchmarks/solver_fidelity.py).
+    palm_collision: str = "box"
 
 
 def scene_xml(obj: "objects_lib.ObjectModel", cfg: SceneConfig = SceneConfig(),
               hand: hand_lib.HandSpec = hand_lib.DEFAULT_HAND) -> str:
     """MJCF of hand + object. The object's free joint starts at the origin; reset places it."""
     h = hand_lib.mjcf(hand)
+    if cfg.palm_collision not in ("box", "plane"):
+        raise ValueError(f"palm_collision must be 'box' or 'plane', got {cfg.palm_collision!r}")
+    hand_body, targets = h.body, list(hand_lib.HAND_GEOMS)
+    if cfg.palm_collision == "plane":
+        anchor = f'<site name="{hand_lib.PALM_SITE}"'
+        plane = (f'<geom name="{PALM_PLANE}" type="plane" pos="0 0 {hand.palm_top:.6g}" size="0.06 0.06 0.01" '
+                 f'class="hand"/>\n      ')
+        hand_body = hand_body.replace(anchor, plane + anchor, 1)
+        targets = [PALM_PLANE if g == hand_lib.PALM_GEOM else g for g in targets]
     asset_xml, body_xml = objects_lib.mjcf(obj, body_name=OBJECT_BODY)
     mu = obj.friction
     pairs = "\n".join(
         f'<pair geom1="{OBJECT_BODY}_{p.name}" geom2="{g}" condim="3" margin="{cfg.margin:.6g}" '
         f'friction="{mu:.6g} {mu:.6g} {cfg.torsional_friction:.6g} {cfg.rolling_friction:.6g} {cfg.rolling_friction:.6g}"/>'
         for p in obj.pieces
-        for g in hand_lib.HAND_GEOMS
+        for g in targets
     )
     flag = '<flag eulerdamp="disable"/>' if not cfg.eulerdamp else ""
     return f"""<mujoco model="barrett_{obj.name}">
@@ -68,7 +82,7 @@ def scene_xml(obj: "objects_lib.ObjectModel", cfg: SceneConfig = SceneConfig(),
   </option>
   <default>{h.default}</default>
   <asset>{asset_xml}</asset>
-  <worldbody>{h.body}
+  <worldbody>{hand_body}
     {body_xml}
   </worldbody>
   <contact>

@@ -61,6 +61,8 @@ def test_physics_ablation_tiny(tmp_path):
     assert 0 < r["contact_slots"] < full_slots
     with pytest.raises(ValueError, match="unknown variant"):
         physics_ablation._variant("fast")
+    cfg, drop = physics_ablation._variant("iter2_ls4_palmplane")
+    assert (cfg.solver_iterations, cfg.ls_iterations, cfg.palm_collision, drop) == (2, 4, "plane", False)
 
 
 def test_solver_fidelity_tiny(tmp_path):
@@ -68,6 +70,11 @@ def test_solver_fidelity_tiny(tmp_path):
     out = solver_fidelity.main(["--tiny", "--objects", "drill", "--settings", "4/8", "--out", str(tmp_path / "f.json")])
     rows = out["drill"]
     assert rows["100/50"]["agree"] == 1.0 and 0.0 <= rows["4/8"]["success"] <= 1.0
+    base = solver_fidelity.scene_lib.SceneConfig()
+    assert solver_fidelity.setting_config("2/4:plane", base).palm_collision == "plane"
+    assert solver_fidelity.setting_config("1/4", base).palm_collision == "box"
+    with pytest.raises(ValueError, match="IT/LS"):
+        solver_fidelity.setting_config("fast", base)
     held, worst = solver_fidelity.episode_outcomes(
         "drill", solver_fidelity.scene_lib.SceneConfig(), [0, 1], 5, [1.0, 1.0, 1.0, 0.0],
         solver_fidelity.env_lib.make_config("paper"))

@@ -22,6 +22,28 @@ def test_scene_loads_in_mujoco_and_mjx(name):
     assert mx.nq == m.nq == 15
 
 
+def test_palm_plane_variant_moves_the_palm_pairs_and_blocks_at_the_palm_surface():
+    """SceneConfig(palm_collision="plane"): a speed-lever candidate (benchmarks/physics_ablation.py)."""
+    import dataclasses
+
+    obj = objects.load("drill")
+    box, plane = scene.build(obj), scene.build(obj, dataclasses.replace(scene.SceneConfig(), palm_collision="plane"))
+    pid = mujoco.mj_name2id(plane, mujoco.mjtObj.mjOBJ_GEOM, scene.PALM_PLANE)
+    palm = mujoco.mj_name2id(plane, mujoco.mjtObj.mjOBJ_GEOM, hand.PALM_GEOM)
+    assert pid >= 0 and plane.geom_type[pid] == mujoco.mjtGeom.mjGEOM_PLANE
+    assert plane.npair == box.npair and plane.nq == box.nq
+    ends = np.concatenate([plane.pair_geom1, plane.pair_geom2])        # MuJoCo may order a pair's geoms
+    assert np.sum(ends == pid) == len(obj.pieces) and not np.any(ends == palm)
+    # The half-space's boundary is the palm box's top face, normal along the hand's +z (the approach axis).
+    d = mujoco.MjData(plane)
+    mujoco.mj_forward(plane, d)
+    top = d.geom_xpos[palm][2] + plane.geom_size[palm][2]
+    assert d.geom_xpos[pid][2] == pytest.approx(top, abs=1e-9) == hand.DEFAULT_HAND.palm_top
+    np.testing.assert_allclose(d.geom_xmat[pid].reshape(3, 3)[:, 2], [0.0, 0.0, 1.0], atol=1e-12)
+    with pytest.raises(ValueError, match="palm_collision"):
+        scene.scene_xml(obj, dataclasses.replace(scene.SceneConfig(), palm_collision="sphere"))
+
+
 def test_unknown_object_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown object 'spoon'"):
         make_env(("spoon",), preset="tiny")
