@@ -41,13 +41,11 @@ from typing import Sequence
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from brax.envs.base import State
 from mujoco import mjx
 
 from mjx_grasp import contacts as contacts_lib
-from mjx_grasp import hand as hand_lib
 from mjx_grasp import noise as noise_lib
 from mjx_grasp import objects as objects_lib
 from mjx_grasp import pregrasps as pregrasps_lib

@@ -163,7 +163,7 @@ def mjcf(spec: HandSpec = DEFAULT_HAND) -> HandMJCF:
     default = '<default class="hand"><geom contype="0" conaffinity="0" group="2" rgba="0.35 0.35 0.4 1"/></default>'
     r = spec.distal_ratio
     equality = "\n".join(
-        [f'<joint name="spread_mirror" joint1="f2_spread" joint2="f1_spread" polycoef="0 1 0 0 0"/>']
+        ['<joint name="spread_mirror" joint1="f2_spread" joint2="f1_spread" polycoef="0 1 0 0 0"/>']
         + [
             f'<joint name="{f}_coupling" joint1="{f}_distal" joint2="{f}_medial" polycoef="0 {r:.8g} 0 0 0"/>'
             for f in FINGERS

@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_grasp import contacts, env as env_lib, hand, noise, objects, pregrasps, scene
+from mjx_grasp import contacts, env as env_lib, hand, noise, objects, pregrasps
 
 T = 40
 CT = jnp.array([0.6, 0.6, 0.6, 0.0])

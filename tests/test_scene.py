@@ -1,7 +1,6 @@
 """Hand + object scenes: loading, grasp physics in C MuJoCo vs MJX, free-body motion under 12 N."""
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
