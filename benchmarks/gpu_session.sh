@@ -35,7 +35,11 @@ throughput_rest() {
 # Merge afterwards: python -m train.experiments --table 2 --merge <the ten folders> --out results/table2/...
 # Do not run the baselines beside it: with twenty processes on one H200 (2026-12-13) the first iteration took
 # 140-190 s and 300 s of training gave 6-21 iterations.
+# T2_RESUME=DIR (a folder of an earlier call's table2/ runs, carried in the working tree) continues those
+# trainings from their checkpoints: device sessions add up.
 table2_all() {
+  mkdir -p $OUT/table2
+  [ -n "${T2_RESUME:-}" ] && cp -r "$T2_RESUME"/. $OUT/table2/ && echo "resuming from $T2_RESUME"
   for o in $OBJS; do for c in C -C; do
     ( t0=$SECONDS; timeout $3 python3 -m train.experiments --table 2 --objects $o --preset short \
         --num-envs $1 --iterations 400 --train-time-limit $2 --max-kl 0.01 --checkpoint-every 10 \
