@@ -24,14 +24,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import platform
 import re
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -39,7 +37,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from throughput import device_description  # benchmarks/ is on sys.path (script dir or tests)
+from throughput import device_description, write_results  # benchmarks/ is on sys.path (script dir or tests)
 
 from mjx_grasp import OBJECTS, env as env_lib, hand as hand_lib, objects as objects_lib, scene as scene_lib
 
@@ -155,8 +153,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 print(f"{name} {v}: failed: {type(e).__name__}: {str(e)[:200]}", flush=True)
     print("\n" + header + "\n" + HEAD + "\n" + "\n".join(_row(r) for r in rows))
     if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(json.dumps({"header": header, "rows": rows}, indent=1))
+        write_results(a.out, header, rows)
     return rows
 
 

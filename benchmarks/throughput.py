@@ -189,9 +189,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
             print(f"{name}: best MJX {mjx_best['env_steps_per_s']:,.0f} env-steps/s at batch {mjx_best['batch']:,} = "
                   f"{mjx_best['physics_steps_per_s'] / c['physics_steps_per_s']:.1f}x C rollout ({c['engine']})")
     if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(json.dumps({"header": header, "rows": rows}, indent=1))
+        write_results(a.out, header, rows)
     return rows
+
+
+def write_results(path: str | os.PathLike, header: str, rows: list[dict]) -> None:
+    """A benchmark's JSON: the machine header and the table's rows."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps({"header": header, "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":
