@@ -87,7 +87,7 @@ table2)
   ;;
 table2all)
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
-  table2_all ${2:-1024} ${3:-330} 580
+  table2_all ${2:-1024} ${3:-330} $((560 - SECONDS))   # the whole call ends inside its 600 s
   ;;
 main)
   # The one-call version when device time is short: baselines pass (issue 4), then env throughput (issue 7).
