@@ -40,10 +40,13 @@ throughput_rest() {
 table2_all() {
   mkdir -p $OUT/table2
   [ -n "${T2_RESUME:-}" ] && cp -r "$T2_RESUME"/. $OUT/table2/ && echo "resuming from $T2_RESUME"
+  # CT once an object, by its -C process after the training (the C process skips it; merge takes it from -C);
+  # its action and outcome are cached in the run folder (ct/), so a resumed call does not redo the grid.
   for o in $OBJS; do for c in C -C; do
+    local ct=""; [ "$c" = C ] && ct=--skip-ct
     ( t0=$SECONDS; timeout $3 python3 -m train.experiments --table 2 --objects $o --preset short \
         --num-envs $1 --iterations 400 --train-time-limit $2 --max-kl 0.01 --checkpoint-every 10 \
-        --columns="$c" --out $OUT/table2/$o$c; echo "wall_s $o $c $((SECONDS - t0))" ) > $OUT/table2_$o$c.log 2>&1 &
+        --columns="$c" $ct --out $OUT/table2/$o$c; echo "wall_s $o $c $((SECONDS - t0))" ) > $OUT/table2_$o$c.log 2>&1 &
   done; done
   wait
   grep -h -v -i warp $OUT/table2_*.log | grep "wall_s\\|iteration(s)\\|: [0-9.]* \\[\\|rror" | tail -n 60

@@ -2,7 +2,8 @@
 
 One env step = one 10 ms control step: all physics substeps + contact-force extraction + reward + observation.
 Reported per object, batch size and observation variant: env-steps/s, physics steps/s, compile time of the
-stepping function, peak device memory (GPU only). In the same run, the same scene (same model and solver
+stepping function, device memory: the compiled program's own (arguments + outputs + temporaries) and the
+process's peak so far (GPU only; it never resets, so a row can inherit an earlier row's peak). In the same run, the same scene (same model and solver
 settings, the same pre-grasp starts, constant closing torques) in C MuJoCo's multi-threaded ``rollout``: physics
 only (no force extraction or observation), so the ratio flatters C slightly.
 
@@ -45,8 +46,19 @@ def _grasps(name: str) -> pregrasps_lib.PregraspSet:
 
 
 def peak_memory_bytes() -> int | None:
+    """The process's peak device memory so far (never reset: later rows of a run inherit earlier peaks)."""
     stats = jax.devices()[0].memory_stats() or {}
     return stats.get("peak_bytes_in_use")
+
+
+def program_memory_bytes(compiled) -> int | None:
+    """What one compiled program needs: arguments + outputs + temporaries, less donated (aliased) buffers."""
+    try:
+        m = compiled.memory_analysis()
+        return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
+                   - m.alias_size_in_bytes)
+    except Exception:  # not every backend reports it
+        return None
 
 
 def bench_mjx(name: str, batch: int, contacts: bool, steps: int, repeats: int, overrides: dict) -> dict:
@@ -81,6 +93,7 @@ def bench_mjx(name: str, batch: int, contacts: bool, steps: int, repeats: int, o
         "engine": "mjx", "object": name, "batch": batch, "contacts": contacts,
         "env_steps_per_s": sps, "physics_steps_per_s": sps * env.cfg.substeps,
         "compile_s": compile_s, "peak_mem_bytes": peak_memory_bytes(),
+        "program_mem_bytes": program_memory_bytes(compiled),
         "unstable_frac": float(np.asarray(state.metrics["unstable"]).mean()),
         "substeps": env.cfg.substeps, "solver_iterations": env.cfg.scene.solver_iterations,
         "ls_iterations": env.cfg.scene.ls_iterations,
@@ -119,17 +132,21 @@ def bench_c(name: str, batch: int, steps: int, nthread: int, overrides: dict) ->
     pps = batch * nstep / t
     return {"engine": f"c-rollout-{nthread}t", "object": name, "batch": batch, "contacts": False,
             "env_steps_per_s": pps / substeps, "physics_steps_per_s": pps, "compile_s": 0.0, "peak_mem_bytes": None,
-            "unstable_frac": float("nan"), "substeps": substeps,
+            "program_mem_bytes": None, "unstable_frac": float("nan"), "substeps": substeps,
             "solver_iterations": env.cfg.scene.solver_iterations, "ls_iterations": env.cfg.scene.ls_iterations}
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| engine | object | batch | contacts obs | env-steps/s | physics steps/s | compile s | peak mem MiB |",
-             "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: |"]
+    lines = ["| engine | object | batch | contacts obs | env-steps/s | physics steps/s | compile s | program MiB "
+             "| process peak MiB |", "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |"]
+
+    def mib(b: int | None) -> str:
+        return "-" if b is None else f"{b / 2**20:,.1f}" if b < 10 * 2**20 else f"{b / 2**20:,.0f}"
+
     for r in rows:
-        mem = "-" if r["peak_mem_bytes"] is None else f"{r['peak_mem_bytes'] / 2**20:,.0f}"
         lines.append(f"| {r['engine']} | {r['object']} | {r['batch']:,} | {'yes' if r['contacts'] else 'no'} | "
-                     f"{r['env_steps_per_s']:,.0f} | {r['physics_steps_per_s']:,.0f} | {r['compile_s']:.1f} | {mem} |")
+                     f"{r['env_steps_per_s']:,.0f} | {r['physics_steps_per_s']:,.0f} | {r['compile_s']:.1f} | "
+                     f"{mib(r.get('program_mem_bytes'))} | {mib(r['peak_mem_bytes'])} |")
     return "\n".join(lines)
 
 

@@ -26,6 +26,7 @@ def test_throughput_tiny(tmp_path, capsys):
                for r in rows)
     saved = json.loads(out.read_text())
     assert saved["rows"] and "device:" in saved["header"]
+    assert all(r["program_mem_bytes"] > 0 for r in rows if r["engine"] == "mjx")   # the compiled step's own need
     assert "| engine | object | batch |" in capsys.readouterr().out
 
 

@@ -138,6 +138,70 @@ def test_merge_takes_each_learned_cell_from_the_run_that_trained_it(tmp_path):
         ex.merge(2, [tmp_path / "nowhere"], tmp_path / "bad")
 
 
+def test_merge_takes_ct_from_the_run_that_computed_it(tmp_path):
+    """gpu_session.sh table2all: the C process runs with --skip-ct, the -C process computes CT."""
+    full = _synthetic(2)
+    name = "drill"
+    for col in ("C", "-C"):
+        cells = {}
+        for c, cell in full["rows"][name]["cells"].items():
+            if (c in ex.LEARNED[2] and c != col) or (c == "CT" and col == "C"):
+                cell = ex.Cell(c, paper=cell.paper, note="not run", skipped=True)
+            cells[c] = cell
+        rows = {name: {"pregrasp_ids": full["rows"][name]["pregrasp_ids"], "cells": cells}}
+        part = {"table": 2, "title": ex.TITLES[2], "rows": rows, "seconds": 1.0, "verdicts": ex.verdicts(2, rows)}
+        ex.write_table(tmp_path / col, 2, part, {**_SETTINGS, "objects": [name], "columns": [col]})
+    for order in (("C", "-C"), ("-C", "C")):          # the skipped CT may come first or last
+        merged = ex.merge(2, [tmp_path / c for c in order], tmp_path / "all", rescore=False)
+        got, want = merged["rows"][name]["cells"]["CT"], full["rows"][name]["cells"]["CT"]
+        assert (got.k, got.n, got.skipped) == (want.k, want.n, False)
+        assert merged["verdicts"]["learned > CT"] == ex.verdicts(2, {name: full["rows"][name]})["learned > CT"]
+
+
+def test_ct_is_cached_in_the_out_folder_and_reused(tmp_path, monkeypatch):
+    """Runner.ct_cell: the grid runs once; a new Runner on the same folder compiles no CT program; a changed
+    setting recomputes. The rollout and grid search are faked (their own tests are in test_baselines.py)."""
+    from mjx_grasp import baselines
+
+    calls = {"rollout": 0, "grid": 0, "run": 0}
+
+    class FakeRollout:
+        def __init__(self, *args, **kw):
+            calls["rollout"] += 1
+
+        def __call__(self, ids, action):
+            calls["run"] += 1
+            return {"success": np.asarray(ids) % 3 == 0}
+
+    def fake_ct(name, pset, split, grid, max_pregrasps, rollout):
+        calls["grid"] += 1
+        return baselines.CTResult(object=name, action=(1.0, 1.0, 1.0, 0.0), grid=[{"action": [1.0] * 4}],
+                                  split=split, k=5, n=10, success=np.zeros(10, bool), ids=np.arange(10))
+
+    monkeypatch.setattr(baselines, "ConstantTorqueRollout", FakeRollout)
+    monkeypatch.setattr(baselines, "constant_torque", fake_ct)
+    p = ex.parser()
+
+    def runner(*extra):
+        return ex.Runner(ex.resolve(p.parse_args(["--table", "2", "--quick", "--out", str(tmp_path), *extra]), p))
+
+    ids = np.arange(12)
+    cell = runner().ct_cell("donut", ids, 48.3)
+    assert (cell.k, cell.n) == (4, 12) and calls == {"rollout": 1, "grid": 1, "run": 1}
+    cache = json.loads((tmp_path / "ct" / "donut.json").read_text())
+    assert cache["info"]["action"] == [1.0, 1.0, 1.0, 0.0] and cache["key"]["preset"] == "tiny"
+    again = runner().ct_cell("donut", ids, 48.3)                     # new process, same folder: from the file
+    assert (again.k, again.n, again.detail["held_ids"]) == (cell.k, cell.n, cell.detail["held_ids"])
+    assert calls == {"rollout": 1, "grid": 1, "run": 1}
+    other_ids = runner().ct_cell("donut", ids[:6], 48.3)             # cached action, new pre-grasps: one rollout
+    assert (other_ids.k, other_ids.n) == (2, 6) and calls == {"rollout": 2, "grid": 1, "run": 2}
+    runner("--ct-max-train", "3").ct_cell("donut", ids, 48.3)        # another setting: the grid again
+    assert calls["grid"] == 2
+    (tmp_path / "ct" / "donut.json").write_text("{not json")         # a broken file is recomputed, not trusted
+    runner().ct_cell("donut", ids, 48.3)
+    assert calls["grid"] == 3 and json.loads((tmp_path / "ct" / "donut.json").read_text())["key"]["ct_max_train"] == 4
+
+
 def test_paper_numbers_are_spec_s1():
     assert ex.PAPER[1]["donut"] == {"P>0.5": 37, "CT": 57, "-C": 81, "C": 91}
     assert ex.PAPER[2]["drill"]["C"] == 25.6 and ex.PAPER[3]["tape"]["C N"] == 44.4

@@ -28,6 +28,10 @@ Tables (success % of stable grasps, every cell with its 95 % Wilson interval, n 
 Baselines (`mjx_grasp.baselines`): CT is one constant action chosen on the train split by the module's grid
 search (`constant_torque`; with ``--ct-max-train K`` on its first K train pre-grasps only), then run once on the
 table's pre-grasps with a shared `ConstantTorqueRollout` (Table I: the P pre-grasps; II/III: the test split).
+The action and each outcome are cached in ``<out>/ct/<object>.json`` and reused by a later run in that folder
+whose settings, pre-grasps, env config and platform match (`Runner.ct_result`); ``--skip-ct`` leaves the column
+"not run" (for a process of a ``--merge`` whose partner computes it). Per object, the learned columns run first
+and the baselines after them, so that a time-limited run tests what it trained before the CT grid.
 P>0.5 is the share of the table's pre-grasps whose stored physics score is > 0.5 (`baselines.p_above`). Scores
 are NaN until ``python -m mjx_grasp.baselines --compute-scores`` has written them: the cell then reads "n/a" and
 the run says so.
@@ -189,6 +193,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--max-test", type=int, default=None,
                    help="Tables II/III: evaluate on the first K test pre-grasps only (default all; quick 16)")
     p.add_argument("--ct-batch", type=int, default=4096, help="most scenes in one CT rollout")
+    p.add_argument("--skip-ct", action="store_true",
+                   help="leave the CT column 'not run' (e.g. when another process of a --merge computes it)")
     p.add_argument("--checkpoint-every", type=int, default=10)
     p.add_argument("--train-time-limit", type=float, default=None, metavar="S",
                    help="stop each training after S wall-clock s (compile included) with a checkpoint, then test "
@@ -253,7 +259,7 @@ class Cell:
     paper: float | None = None
     note: str = ""
     detail: dict[str, Any] = dataclasses.field(default_factory=dict)
-    skipped: bool = False           # a learned column left out with --columns
+    skipped: bool = False           # left out: a learned column by --columns, CT by --skip-ct
 
     @property
     def available(self) -> bool:
@@ -447,23 +453,67 @@ class Runner:
                 "iterations": a.iterations, "checkpoint_every": a.checkpoint_every,
                 "iterations_per_call": a.iterations_per_call, "written_by": "train.experiments", **extra}
 
+    def _ct_key(self, name: str) -> dict:
+        """What a CT result depends on: a cached one is reused only when all of it matches."""
+        import jax
+        import mujoco
+
+        from mjx_grasp import baselines
+        from mjx_grasp import env as env_lib
+        from mjx_grasp import pregrasps
+
+        a = self.a
+        return {"object": name, "preset": a.preset, "env_config": repr(env_lib.make_config(a.preset)),
+                "pregrasps_sha256": pregrasps.content_hash(self.pset(name)),
+                "grid": [list(g) for g in baselines.ct_grid()], "ct_max_train": a.ct_max_train,
+                "platform": jax.devices()[0].platform, "mujoco": mujoco.__version__}
+
+    def _ct_cache_path(self, name: str) -> Path:
+        return self.out / "ct" / f"{name}.json"
+
+    def _save_ct(self, name: str) -> None:
+        ct = self.ct[name]
+        _write(self._ct_cache_path(name), json.dumps({"key": ct["key"], "info": ct["info"],
+                                                      "outcomes": ct["outcomes"]}, indent=1))
+
     def ct_result(self, name: str) -> dict:
-        """The CT action of ``name`` (grid search on the train split) and the rollout to run it elsewhere."""
+        """The CT action of ``name`` (grid search on the train split) and the rollout to run it elsewhere.
+
+        Cached in ``<out>/ct/<object>.json`` (written atomically as soon as the grid is done, and again with
+        each table's outcome): a later run in the same folder (a resumed time-limited one, or a process of
+        ``gpu_session.sh table2all`` continued in another device session) reuses the action and the outcomes
+        when `_ct_key` matches, and compiles no CT program; a stale file (other settings, pre-grasps, physics
+        config or platform) is recomputed and replaced, with a message.
+        """
         if name in self.ct:
             return self.ct[name]
         from mjx_grasp import baselines
 
         a = self.a
+        key = self._ct_key(name)
+        path = self._ct_cache_path(name)
+        if path.exists():
+            try:
+                cached = json.loads(path.read_text())
+            except json.JSONDecodeError as e:
+                cached = None
+                print(f"  CT {name}: unreadable cache {path} ({e}): recomputing", flush=True)
+            if cached is not None and cached.get("key") == key:
+                self.ct[name] = {"rollout": None, "info": cached["info"], "key": key,
+                                 "outcomes": cached.get("outcomes", {})}
+                info = cached["info"]
+                print(f"  CT {name}: action {tuple(round(x, 2) for x in info['action'])} from {path} "
+                      f"({info['train_k']}/{info['train_n']} train pre-grasps held)", flush=True)
+                return self.ct[name]
+            if cached is not None:
+                diff = sorted(k for k in key if cached.get("key", {}).get(k) != key[k])
+                print(f"  CT {name}: {path} was computed with other {', '.join(diff)}: recomputing", flush=True)
         pset = self.pset(name)
         n_train = len(pset.split("train")) if a.ct_max_train is None else min(a.ct_max_train,
                                                                                len(pset.split("train")))
         grid = baselines.ct_grid()
-        n = len(grid) * n_train
-        per_chunk = -(-n // -(-n // a.ct_batch))          # as few chunks as the cap allows, evenly filled
-        mult = baselines.BATCH_MULTIPLE
-        batch = max(mult, -(-per_chunk // mult) * mult)
         t0 = time.perf_counter()
-        rollout = baselines.ConstantTorqueRollout(name, pset, batch, a.preset)
+        rollout = self._ct_rollout(name, len(grid) * n_train)
         # split="train": the grid's own evaluation is on the (first K) train pre-grasps; the tables run the
         # chosen action on their own pre-grasps with the same rollout (one compiled program).
         res = baselines.constant_torque(name, pset, split="train", grid=grid, max_pregrasps=a.ct_max_train,
@@ -472,16 +522,35 @@ class Runner:
                 "grid_train_pregrasps": n_train, "seconds_grid": round(time.perf_counter() - t0, 2)}
         print(f"  CT {name}: action {tuple(round(x, 2) for x in res.action)} chosen on {n_train} train "
               f"pre-grasps ({res.k}/{res.n} held), {info['seconds_grid']} s", flush=True)
-        self.ct[name] = {"rollout": rollout, "info": info}
+        self.ct[name] = {"rollout": rollout, "info": info, "key": key, "outcomes": {}}
+        self._save_ct(name)
         return self.ct[name]
+
+    def _ct_rollout(self, name: str, n: int):
+        from mjx_grasp import baselines
+
+        per_chunk = -(-n // -(-n // self.a.ct_batch))          # as few chunks as the cap allows, evenly filled
+        mult = baselines.BATCH_MULTIPLE
+        batch = max(mult, -(-per_chunk // mult) * mult)
+        return baselines.ConstantTorqueRollout(name, self.pset(name), batch, self.a.preset)
 
     def ct_cell(self, name: str, ids: np.ndarray, paper: float | None) -> Cell:
         ct = self.ct_result(name)
-        out = ct["rollout"](np.asarray(ids), ct["info"]["action"])
-        ok = np.asarray(out["success"], bool)
+        ids = np.asarray(ids)
+        ids_key = ",".join(str(int(i)) for i in ids)
+        if ids_key in ct["outcomes"]:
+            ok = np.asarray(ct["outcomes"][ids_key], bool)
+        else:
+            if ct["rollout"] is None:         # action from the cache, outcome on these pre-grasps not yet run
+                n_train = ct["info"]["grid_train_pregrasps"]
+                ct["rollout"] = self._ct_rollout(name, len(ct["info"]["grid"]) * n_train)
+            out = ct["rollout"](ids, ct["info"]["action"])
+            ok = np.asarray(out["success"], bool)
+            ct["outcomes"][ids_key] = [bool(x) for x in ok]
+            self._save_ct(name)
         return Cell("CT", k=int(ok.sum()), n=len(ids), per_seed=[(int(ok.sum()), len(ids))], paper=paper,
                     note=f"constant action {tuple(round(x, 2) for x in ct['info']['action'])} chosen on the train "
-                         f"split", detail={"held_ids": [int(i) for i in np.asarray(ids)[ok]],
+                         f"split", detail={"held_ids": [int(i) for i in ids[ok]],
                                             "ct": {k: v for k, v in ct["info"].items() if k != "grid"},
                                             "ct_grid": ct["info"]["grid"]})
 
@@ -605,7 +674,9 @@ class Runner:
         for name in a.objects:
             paper = PAPER[table][name]
             ids = self.table1_ids(name) if table == 1 else self.test_ids(name)
-            cells = {"P>0.5": self.p_cell(name, ids, paper["P>0.5"]), "CT": self.ct_cell(name, ids, paper["CT"])}
+            # Learned columns first: a time-limited run (--train-time-limit) tests what it trained before it
+            # spends time on the CT grid (cached, see ct_result).
+            cells = {}
             for column, (contacts, train_noise) in LEARNED[table].items():
                 if a.columns is not None and column not in a.columns:
                     cells[column] = Cell(column, paper=paper[column], note="not run (--columns)", skipped=True)
@@ -615,6 +686,10 @@ class Runner:
                 else:
                     cells[column] = self.multi_learned(name, table, column, contacts, train_noise)
                 print(f"  {name} {column}: {cells[column].text()}", flush=True)
+            cells["P>0.5"] = self.p_cell(name, ids, paper["P>0.5"])
+            cells["CT"] = (Cell("CT", paper=paper["CT"], note="not run (--skip-ct)", skipped=True) if a.skip_ct
+                           else self.ct_cell(name, ids, paper["CT"]))
+            cells = {c: cells[c] for c in columns(table)}
             rows[name] = {"pregrasp_ids": [int(i) for i in ids], "cells": cells}
         result = {"table": table, "title": TITLES[table], "rows": rows, "seconds": round(time.perf_counter() - t0, 1)}
         result["verdicts"] = verdicts(table, rows)
@@ -853,8 +928,8 @@ def _cell_from_dict(d: dict) -> Cell:
 def merge(table: int, sources: Sequence[str | os.PathLike], out: str | os.PathLike, rescore: bool = True) -> dict:
     """One table from several runs' ``table<N>.json`` (e.g. one process per object and column on a GPU).
 
-    A learned cell is taken from the run that trained it (a run's "not run" cells are ignored); the CT cells of
-    an object must agree between runs (CT is deterministic), and the runs must share the settings in
+    A learned cell is taken from the run that trained it (a run's "not run" cells are ignored, and so is a CT
+    cell of ``--skip-ct``); the CT cells of an object that several runs computed must agree (CT is deterministic), and the runs must share the settings in
     ``_MERGE_KEYS``: otherwise ValueError. P>0.5 is recomputed from the physics scores stored in the pre-grasp
     files now (``pregrasps.load``; with ``rescore=False`` taken from the runs, which must agree): a score pass
     that ran beside the trainings fills it. Verdicts are recomputed; rows follow the paper's order.
@@ -884,11 +959,12 @@ def merge(table: int, sources: Sequence[str | os.PathLike], out: str | os.PathLi
             if row["pregrasp_ids"] != rows[name]["pregrasp_ids"]:
                 raise ValueError(f"{path}: {name} was tested on other pre-grasps than in an earlier run")
             for c, cell in cells.items():
-                if c in LEARNED[table]:
-                    if not cell.skipped:
-                        if not have[c].skipped:
-                            raise ValueError(f"{path}: {name} {c} was trained by two runs")
-                        have[c] = cell
+                if cell.skipped:              # "not run" here (--columns, --skip-ct): another run has it
+                    continue
+                if have[c].skipped:
+                    have[c] = cell
+                elif c in LEARNED[table]:
+                    raise ValueError(f"{path}: {name} {c} was trained by two runs")
                 elif (c != "P>0.5" or not rescore) and (cell.k, cell.n) != (have[c].k, have[c].n):
                     raise ValueError(f"{path}: {name} {c} = {cell.k}/{cell.n}, another run has "
                                      f"{have[c].k}/{have[c].n}: the baselines differ")
