@@ -7,10 +7,15 @@
 #   bash benchmarks/gpu_session.sh table2all [ENVS] [TRAIN_S]   # issue 6: Table II, all five objects, one call
 # On the lent machine, with .whl carried (see README). Logs and JSON go to $OUT, packed into $OUT/session.tgz.
 set -o pipefail
-. benchmarks/gpu_setup.sh
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader; nproc
+# SKIP_SETUP=1 (with the venv active, no GPU) runs a stage on this machine, e.g. the CPU smoke run of table2all:
+#   SKIP_SETUP=1 OUT=/tmp/t2 OBJS=donut T2_PRESET=tiny T2_EXTRA="--ct-max-train 4 --max-test 16" \
+#     bash benchmarks/gpu_session.sh table2all 8 20
+if [ "${SKIP_SETUP:-0}" = 1 ]; then mkdir -p "$OUT"; else
+  . benchmarks/gpu_setup.sh
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+fi; nproc
 w() { grep -v -i "warp" | tee -a "$OUT/$1"; }
-OBJS="donut bottle hammer drill tape"
+OBJS=${OBJS:-donut bottle hammer drill tape}
 # Physics score of every test pre-grasp (31 noisy closings of the paper's 10 s episode + drop test, as stored), one process an object, in the
 # background beside anything already started; waits for all, then brings the scored pre-grasp files back.
 score_pass() {
@@ -32,27 +37,32 @@ throughput_rest() {
 }
 # Table II for all five objects: ten processes (object x {C, -C}) share the GPU, each trains for $2 wall-clock
 # seconds (compile included; --train-time-limit) with $1 envs, then is tested on every test pre-grasp.
-# Merge afterwards: python -m train.experiments --table 2 --merge <the ten folders> --out results/table2/...
 # Do not run the baselines beside it: with twenty processes on one H200 (2026-12-13) the first iteration took
 # 140-190 s and 300 s of training gave 6-21 iterations.
-# T2_RESUME=DIR (a folder of an earlier call's table2/ runs, carried in the working tree) continues those
-# trainings from their checkpoints: device sessions add up.
+# Calls add up: the runs live in $T2_DIR (default runs/table2all, git-ignored), which stays on a warm machine
+# between calls, as does the XLA compilation cache (.jax_cache): the same command again on the warm machine
+# continues every training from its checkpoint without recompiling (the first call's ~200 s of concurrent
+# compiles). A copy of the runs (checkpoints, CT caches, tables) comes back in the archive under table2/;
+# T2_RESUME=DIR (such a copy, carried in the working tree) seeds an empty $T2_DIR on a fresh machine.
 table2_all() {
-  mkdir -p $OUT/table2
-  [ -n "${T2_RESUME:-}" ] && cp -r "$T2_RESUME"/. $OUT/table2/ && echo "resuming from $T2_RESUME"
+  local dir=${T2_DIR:-runs/table2all}
+  mkdir -p $dir
+  if [ -n "${T2_RESUME:-}" ] && [ -z "$(ls -A $dir)" ]; then cp -r "$T2_RESUME"/. $dir/ && echo "seeded from $T2_RESUME"; fi
+  echo "runs in $dir: $(ls $dir | tr '\n' ' ')"
   # CT once an object, by its -C process after the training (the C process skips it; merge takes it from -C);
-  # its action and outcome are cached in the run folder (ct/), so a resumed call does not redo the grid.
+  # its action and outcome are cached in the run folder (ct/), so a continued call does not redo the grid.
   for o in $OBJS; do for c in C -C; do
     local ct=""; [ "$c" = C ] && ct=--skip-ct
-    ( t0=$SECONDS; timeout $3 python3 -m train.experiments --table 2 --objects $o --preset short \
+    ( t0=$SECONDS; timeout $3 python3 -m train.experiments --table 2 --objects $o --preset ${T2_PRESET:-short} \
         --num-envs $1 --iterations 400 --train-time-limit $2 --max-kl 0.01 --checkpoint-every 10 \
-        --columns="$c" $ct --out $OUT/table2/$o$c; echo "wall_s $o $c $((SECONDS - t0))" ) > $OUT/table2_$o$c.log 2>&1 &
+        --columns="$c" $ct ${T2_EXTRA:-} --out $dir/$o$c; echo "wall_s $o $c $((SECONDS - t0))" ) > $OUT/table2_$o$c.log 2>&1 &
   done; done
   wait
   grep -h -v -i warp $OUT/table2_*.log | grep "wall_s\\|iteration(s)\\|: [0-9.]* \\[\\|rror" | tail -n 60
-  local done_dirs=$(ls -d $OUT/table2/*/table2.json 2>/dev/null | xargs -r -n1 dirname)
+  local done_dirs=$(ls -d $dir/*/table2.json 2>/dev/null | xargs -r -n1 dirname)
   [ -n "$done_dirs" ] && python3 -m train.experiments --table 2 --merge $done_dirs --out $OUT/table2_merged \
     2>&1 | grep -v -i warp | tail -n 30
+  mkdir -p $OUT/table2 && cp -r $dir/. $OUT/table2/
 }
 case "${1:-speed}" in
 speed)

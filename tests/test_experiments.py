@@ -272,6 +272,8 @@ def test_quick_table_end_to_end(quick_run, table):
     assert [r["column"] for r in rows] == list(ex.columns(table))
     md = (out / f"table{table}.md").read_text()
     assert "| donut |" in md and "paper" in md
+    it = ex.QUICK.iterations
+    assert f"| {it} / {it} ({it}) |" in md           # iterations done / asked (this call)
     assert data["settings"]["device"].startswith("cpu") and data["settings"]["preset"] == "tiny"
     assert data["settings"]["train_time_limit"] == 100000
     # Every training folder can be loaded by train.render.

@@ -795,7 +795,8 @@ def markdown(result: dict, settings: dict) -> str:
             if tr and tr["run_dir"] not in seen:
                 seen.add(tr["run_dir"])
                 lines.append(f"| {tr['label']} (`{Path(tr['run_dir']).name}`) | {tr['num_runs']} | {tr['num_envs']} | "
-                             f"{tr['iterations']} ({tr['iterations_this_call']}) | {tr['wall_s']} ({tr.get('wall_s_all_calls')}) | "
+                             f"{tr.get('iterations_done', '?')} / {tr['iterations']} ({tr['iterations_this_call']}) | "
+                             f"{tr['wall_s']} ({tr.get('wall_s_all_calls')}) | "
                              f"{tr['first_iteration_s']} | {tr['mean_iteration_s_after_first']} | {tr['device']} |")
     return "\n".join(lines) + "\n"
 
