@@ -10,6 +10,8 @@ stored pre-grasps with a constant closing torque, timed for named variants of th
   candidate lever: plane collisions are MJX's cheapest; a half-space also blocks what would pass beside the
   palm, so its outcomes must be checked: ``benchmarks/solver_fidelity.py --settings 2/4:plane``); suffixes ``_nopalm`` / ``_palmplane`` combine
   with ``iter<N>_ls<M>``;
+- ``meshcopies``: ``SceneConfig(share_meshes=False)``, every mesh piece its own mesh asset, as before the
+  lever of 2026-12-13 (the same surfaces; MJX then runs one collision group per mesh: the tape's 24 instead of 2);
 - stages of the default step: ``collision`` (kinematics + collision), ``position`` (``mjx.fwd_position``: also
   inertia, factorisation, constraint rows), so the solver's share is ``step - position``.
 
@@ -53,6 +55,8 @@ def _variant(name: str) -> tuple[scene_lib.SceneConfig, bool]:
         return cfg, True
     if name == "palmplane":
         return dataclasses.replace(cfg, palm_collision="plane"), False
+    if name == "meshcopies":
+        return dataclasses.replace(cfg, share_meshes=False), False
     m = re.fullmatch(r"iter(\d+)_ls(\d+)(_nopalm|_palmplane)?", name)
     if not m:
         raise ValueError(f"unknown variant {name!r}")

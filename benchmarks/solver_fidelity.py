@@ -67,14 +67,20 @@ def episode_outcomes(name: str, cfg: scene_lib.SceneConfig, ids: np.ndarray, ste
 
 
 def setting_config(setting: str, base: scene_lib.SceneConfig) -> scene_lib.SceneConfig:
-    """``"IT/LS"`` (Newton iterations / line-search iterations) or ``"IT/LS:plane"`` (and the palm's pairs on a
-    plane, ``SceneConfig.palm_collision``) as a scene config."""
-    solver, _, palm = setting.partition(":")
+    """``"IT/LS"`` (Newton iterations / line-search iterations), optionally ``:plane`` (the palm's pairs on a
+    plane, ``SceneConfig.palm_collision``) and/or ``:copies`` (one mesh asset per piece,
+    ``SceneConfig(share_meshes=False)``), e.g. ``"2/4:plane:copies"``, as a scene config."""
+    solver, *flags = setting.split(":")
     try:
         it, ls = (int(x) for x in solver.split("/"))
     except ValueError:
-        raise ValueError(f"setting {setting!r}: expected IT/LS or IT/LS:plane") from None
-    return dataclasses.replace(base, solver_iterations=it, ls_iterations=ls, palm_collision=palm or "box")
+        raise ValueError(f"setting {setting!r}: expected IT/LS[:plane][:copies]") from None
+    unknown = set(flags) - {"plane", "copies"}
+    if unknown:
+        raise ValueError(f"setting {setting!r}: unknown flag(s) {sorted(unknown)} (expected plane, copies)")
+    return dataclasses.replace(base, solver_iterations=it, ls_iterations=ls,
+                               palm_collision="plane" if "plane" in flags else "box",
+                               share_meshes="copies" not in flags)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -83,7 +89,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--num", type=int, default=100, help="pre-grasps per object")
     p.add_argument("--steps", type=int, default=100, help="closing control steps (10 ms) before the drop test")
     p.add_argument("--settings", nargs="*", default=["1/4", "2/4", "4/8"],
-                   help="iterations/ls_iterations, optionally ':plane' (the palm's pairs on a plane)")
+                   help="iterations/ls_iterations, optionally ':plane' (the palm's pairs on a plane) and/or "
+                        "':copies' (a mesh asset per piece)")
     p.add_argument("--split", default="all", choices=["train", "test", "all"], help="pre-grasps to run")
     p.add_argument("--ref", default="100/50", help="reference (converged) setting")
     p.add_argument("--action", nargs=4, type=float, default=[1.0, 1.0, 1.0, 0.0])

@@ -865,22 +865,66 @@ def _fmt(a, spec: str = ".9g") -> str:
     return " ".join(format(float(x), spec) for x in np.asarray(a).ravel())
 
 
-def mjcf(model: ObjectModel, body_name: str = "object") -> tuple[str, str]:
+def rigid_copy(src: np.ndarray, dst: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(R [3, 3], t [3])`` with ``dst[i] = R @ src[i] + t`` for every vertex i (same order), or None.
+
+    Kabsch on the ordered vertices; accepted when no vertex is off by more than ``tol`` m. Used to find mesh
+    pieces that are one shape placed twice (the tape's twelve wedges are one wedge turned by 30 degrees).
+    """
+    if src.shape != dst.shape or len(src) < 4:
+        return None
+    cs, cd = src.mean(0), dst.mean(0)
+    u, _, vt = np.linalg.svd((src - cs).T @ (dst - cd))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    t = cd - r @ cs
+    if np.abs(src @ r.T + t - dst).max() > tol:
+        return None
+    return r, t
+
+
+def _quat_wxyz(r: np.ndarray) -> np.ndarray:
+    import mujoco
+
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r, np.float64).ravel())
+    return q
+
+
+def mjcf(model: ObjectModel, body_name: str = "object", share_meshes: bool = True) -> tuple[str, str]:
     """(asset_xml, body_xml) MJCF snippets of the object as a free body named `body_name`.
 
     Collision geoms are named f"{body_name}_{piece.name}", contype/conaffinity 0 (the scene adds explicit
     contact pairs), group 3, friction = model.friction. The visual mesh is one massless geom in group 1, inline.
     The body's mass and full inertia are given explicitly (geoms do not contribute).
+
+    ``share_meshes``: a mesh piece that is a rigid copy of an earlier one (`rigid_copy`) reuses that piece's
+    mesh asset, placed by the geom's pos/quat: the same surface in the object frame (to float round-off), but
+    MJX groups its collision work by (geom types, mesh), so the tape's 24 groups of 1 or 9 pairs become 2 groups
+    of 12 and 108 (``benchmarks/physics_ablation.py --variants meshcopies`` prices the difference).
     """
     assets = []
     geoms = []
     fr = f'friction="{model.friction!r} 0.005 0.0001"'
+    shared: list[tuple[str, np.ndarray]] = []          # (asset name, vertices) of the meshes written so far
     for p in model.pieces:
         gname = f"{body_name}_{p.name}"
         common = f'name="{gname}" contype="0" conaffinity="0" group="3" {fr} rgba="0.8 0.4 0.2 0.5"'
         if p.kind == "mesh":
-            assets.append(f'<mesh name="{gname}" vertex="{_fmt(p.vertices)}"/>')
-            geoms.append(f'<geom type="mesh" mesh="{gname}" {common}/>')
+            found = None
+            if share_meshes:
+                for asset, verts in shared:
+                    if (rt := rigid_copy(verts, np.asarray(p.vertices, np.float64))) is not None:
+                        found = (asset, *rt)
+                        break
+            if found is None:
+                assets.append(f'<mesh name="{gname}" vertex="{_fmt(p.vertices)}"/>')
+                shared.append((gname, np.asarray(p.vertices, np.float64)))
+                geoms.append(f'<geom type="mesh" mesh="{gname}" {common}/>')
+            else:
+                asset, r, t = found
+                geoms.append(f'<geom type="mesh" mesh="{asset}" pos="{_fmt(t)}" quat="{_fmt(_quat_wxyz(r))}" '
+                             f'{common}/>')
         elif p.kind in ("capsule", "box", "sphere"):
             geoms.append(f'<geom type="{p.kind}" size="{_fmt(p.size)}" pos="{_fmt(p.pos)}" '
                          f'quat="{_fmt(p.quat)}" {common}/>')

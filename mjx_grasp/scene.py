@@ -50,6 +50,8 @@ class SceneConfig:
     # the palm's contact surface: MJX's cheapest collisions, but it also stops what would pass beside the palm;
     # a speed-lever candidate measured by benchmarks/physics_ablation.py and benchmarks/solver_fidelity.py).
     palm_collision: str = "box"
+    # Congruent mesh pieces share one mesh asset (`objects.mjcf`): same surfaces, fewer MJX collision groups.
+    share_meshes: bool = True
 
 
 def scene_xml(obj: "objects_lib.ObjectModel", cfg: SceneConfig = SceneConfig(),
@@ -65,7 +67,7 @@ def scene_xml(obj: "objects_lib.ObjectModel", cfg: SceneConfig = SceneConfig(),
                  f'class="hand"/>\n      ')
         hand_body = hand_body.replace(anchor, plane + anchor, 1)
         targets = [PALM_PLANE if g == hand_lib.PALM_GEOM else g for g in targets]
-    asset_xml, body_xml = objects_lib.mjcf(obj, body_name=OBJECT_BODY)
+    asset_xml, body_xml = objects_lib.mjcf(obj, body_name=OBJECT_BODY, share_meshes=cfg.share_meshes)
     mu = obj.friction
     pairs = "\n".join(
         f'<pair geom1="{OBJECT_BODY}_{p.name}" geom2="{g}" condim="3" margin="{cfg.margin:.6g}" '

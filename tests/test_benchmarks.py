@@ -62,6 +62,7 @@ def test_physics_ablation_tiny(tmp_path):
     assert 0 < r["contact_slots"] < full_slots
     with pytest.raises(ValueError, match="unknown variant"):
         physics_ablation._variant("fast")
+    assert physics_ablation._variant("meshcopies")[0].share_meshes is False
     cfg, drop = physics_ablation._variant("iter2_ls4_palmplane")
     assert (cfg.solver_iterations, cfg.ls_iterations, cfg.palm_collision, drop) == (2, 4, "plane", False)
 
@@ -74,8 +75,13 @@ def test_solver_fidelity_tiny(tmp_path):
     base = solver_fidelity.scene_lib.SceneConfig()
     assert solver_fidelity.setting_config("2/4:plane", base).palm_collision == "plane"
     assert solver_fidelity.setting_config("1/4", base).palm_collision == "box"
+    assert solver_fidelity.setting_config("1/4", base).share_meshes
+    c = solver_fidelity.setting_config("2/4:plane:copies", base)
+    assert (c.palm_collision, c.share_meshes) == ("plane", False)
     with pytest.raises(ValueError, match="IT/LS"):
         solver_fidelity.setting_config("fast", base)
+    with pytest.raises(ValueError, match="unknown flag"):
+        solver_fidelity.setting_config("2/4:capsule", base)
     held, worst = solver_fidelity.episode_outcomes(
         "drill", solver_fidelity.scene_lib.SceneConfig(), [0, 1], 5, [1.0, 1.0, 1.0, 0.0],
         solver_fidelity.env_lib.make_config("paper"))

@@ -282,3 +282,22 @@ def test_from_mesh_fixes_winding(tmp_path):
     m = O.from_mesh(path, mass=0.1)
     assert m.visual.is_winding_consistent and m.visual.volume > 0
     np.testing.assert_allclose(np.linalg.eigvalsh(m.inertia), 0.1 * 0.05**2 / 6, rtol=1e-6)
+
+
+def test_rigid_copy_finds_placed_copies_only():
+    """objects.rigid_copy: what lets congruent mesh pieces share one mesh asset (objects.mjcf)."""
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(8, 3)) * 0.02
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    r = q * np.sign(np.linalg.det(q))                      # a proper rotation
+    t = np.array([0.01, -0.02, 0.03])
+    got = O.rigid_copy(v, v @ r.T + t)
+    assert got is not None
+    np.testing.assert_allclose(got[0], r, atol=1e-9)
+    np.testing.assert_allclose(got[1], t, atol=1e-12)
+    assert O.rigid_copy(v, v * np.array([1.0, 1.0, -1.0])) is None        # a mirror image is no copy
+    assert O.rigid_copy(v, v * 1.01) is None                                # nor a scaled one
+    assert O.rigid_copy(v, v[::-1] @ r.T) is None                           # vertex order must correspond
+    assert O.rigid_copy(v, v[:6]) is None
+    tape = O.load("tape").pieces
+    assert all(O.rigid_copy(tape[0].vertices, p.vertices) is not None for p in tape)

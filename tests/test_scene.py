@@ -112,3 +112,43 @@ def test_free_object_under_12N_moves_analytically(name):
     expected = 0.5 * 12.0 / obj.mass * 0.5**2
     assert np.linalg.norm(moved) == pytest.approx(expected, rel=0.01)
     np.testing.assert_allclose(moved / np.linalg.norm(moved), up, atol=1e-6)
+
+
+def test_shared_meshes_are_the_same_surfaces_and_the_same_grasp():
+    """SceneConfig.share_meshes (default): the tape's twelve congruent wedges use one mesh asset. The surfaces
+    in the world are the ones of twelve separate meshes (to round-off), C MuJoCo steps a closing grasp the same
+    way, and MJX gets 2 collision groups instead of 24 (the point of the lever)."""
+    from mujoco.mjx._src import collision_driver  # private: the grouping is what the lever changes
+
+    from mjx_grasp import pregrasps
+
+    shared, copies = scene.build("tape"), scene.build("tape", scene.SceneConfig(share_meshes=False))
+    assert (shared.nmesh, copies.nmesh) == (2, 13)          # + the visual mesh
+    assert (len(collision_driver._geom_groups(shared)), len(collision_driver._geom_groups(copies))) == (2, 24)
+    g = scene.build("drill"), scene.build("drill", scene.SceneConfig(share_meshes=False))
+    assert g[0].nmesh == g[1].nmesh                          # nothing congruent: nothing changes
+
+    grasps = pregrasps.load("tape")
+    pos, quat = grasps.object_pose_in_hand()
+    traj = []
+    for m in (shared, copies):
+        idx = scene.index(m)
+        d = mujoco.MjData(m)
+        d.qpos[idx.spread_qpos] = grasps.spread[0]
+        d.qpos[idx.object_qpos:idx.object_qpos + 3] = pos[0]
+        d.qpos[idx.object_qpos + 3:idx.object_qpos + 7] = quat[0]
+        mujoco.mj_forward(m, d)
+        world = []
+        for gid in range(m.ngeom):
+            if m.geom_type[gid] == mujoco.mjtGeom.mjGEOM_MESH and m.geom_group[gid] == 3:
+                a = m.mesh_vertadr[m.geom_dataid[gid]]
+                v = m.mesh_vert[a:a + m.mesh_vertnum[m.geom_dataid[gid]]]
+                world.append(np.sort((v @ d.geom_xmat[gid].reshape(3, 3).T + d.geom_xpos[gid]).round(7), axis=0))
+        d.ctrl[:] = 1.0 * m.actuator_ctrlrange[:, 1]
+        for _ in range(500):                                 # 1 s of closing at full torque
+            mujoco.mj_step(m, d)
+        traj.append((np.array(world), d.qpos.copy(), d.ncon))
+    (w0, q0, n0), (w1, q1, n1) = traj
+    np.testing.assert_allclose(w0, w1, atol=2e-7)
+    assert n0 == n1 > 0
+    np.testing.assert_allclose(q0, q1, atol=1e-5)
