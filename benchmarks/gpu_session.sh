@@ -1,5 +1,5 @@
 # All GPU measurements of one session, in few device calls (device time is scarce):
-#   bash benchmarks/gpu_session.sh speed       # issue 7: physics ablation + env throughput vs C rollout (~9 min)
+#   bash benchmarks/gpu_session.sh speed       # issue 7: env throughput vs C rollout + physics ablations (~9 min)
 #   bash benchmarks/gpu_session.sh baselines   # issue 4: CT + physics-score pass, all five objects
 #   bash benchmarks/gpu_session.sh main        # short of device time: baselines, then throughput
 #   bash benchmarks/gpu_session.sh short       # least device time: score pass, then throughput
@@ -66,11 +66,15 @@ table2_all() {
 }
 case "${1:-speed}" in
 speed)
-  timeout 150 python3 benchmarks/physics_ablation.py --objects drill --batch 32768 --steps 20 --repeats 3 \
-    --variants default iter4_ls8 iter1_ls4 stages --out $OUT/ablation.json 2>&1 | w ablation.log
-  timeout 230 python3 benchmarks/throughput.py --objects all --batch-sizes 65536 --steps 20 --repeats 2 \
+  # Env throughput of all five objects + the C rollout (the table of issue 7), then what the tape's shared mesh
+  # buys on the GPU (meshcopies = the old twelve mesh assets), the drill's stage split, a larger batch.
+  timeout 240 python3 benchmarks/throughput.py --objects all --batch-sizes 65536 --steps 20 --repeats 2 \
     --out $OUT/throughput.json 2>&1 | w throughput.log
-  timeout 75 python3 benchmarks/throughput.py --objects drill --batch-sizes 131072 --steps 20 --repeats 2 \
+  timeout 110 python3 benchmarks/physics_ablation.py --objects tape --batch 32768 --steps 20 --repeats 3 \
+    --variants default meshcopies --out $OUT/ablation_tape.json 2>&1 | w ablation_tape.log
+  timeout 80 python3 benchmarks/physics_ablation.py --objects drill --batch 32768 --steps 20 --repeats 3 \
+    --variants default stages --out $OUT/ablation.json 2>&1 | w ablation.log
+  timeout 70 python3 benchmarks/throughput.py --objects drill --batch-sizes 131072 --steps 20 --repeats 2 \
     --no-c --out $OUT/throughput_batch.json 2>&1 | w throughput_batch.log
   ;;
 baselines)
