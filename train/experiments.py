@@ -462,8 +462,16 @@ class Runner:
         from mjx_grasp import env as env_lib
         from mjx_grasp import pregrasps
 
+        import hashlib
+
+        from mjx_grasp import objects as objects_lib
+        from mjx_grasp import scene as scene_lib
+
         a = self.a
-        return {"object": name, "preset": a.preset, "env_config": repr(env_lib.make_config(a.preset)),
+        cfg = env_lib.make_config(a.preset)
+        xml = scene_lib.scene_xml(objects_lib.load(name), cfg.scene)       # the object's and hand's geometry too
+        return {"object": name, "preset": a.preset, "env_config": repr(cfg),
+                "scene_xml_sha256": hashlib.sha256(xml.encode()).hexdigest(),
                 "pregrasps_sha256": pregrasps.content_hash(self.pset(name)),
                 "grid": [list(g) for g in baselines.ct_grid()], "ct_max_train": a.ct_max_train,
                 "platform": jax.devices()[0].platform, "mujoco": mujoco.__version__}
@@ -482,8 +490,8 @@ class Runner:
         Cached in ``<out>/ct/<object>.json`` (written atomically as soon as the grid is done, and again with
         each table's outcome): a later run in the same folder (a resumed time-limited one, or a process of
         ``gpu_session.sh table2all`` continued in another device session) reuses the action and the outcomes
-        when `_ct_key` matches, and compiles no CT program; a stale file (other settings, pre-grasps, physics
-        config or platform) is recomputed and replaced, with a message.
+        when `_ct_key` matches, and compiles no CT program; a stale file (other settings, pre-grasps, scene
+        geometry, physics config or platform) is recomputed and replaced, with a message.
         """
         if name in self.ct:
             return self.ct[name]
