@@ -11,6 +11,19 @@ from train import cli
 TINY = ["--objects", "donut", "--preset", "tiny", "--num-envs", "4", "--no-progress", "--checkpoint-every", "1"]
 
 
+@pytest.fixture(scope="module", autouse=True)
+def fast_compile():
+    """XLA's fast-compile mode for this module's tiny trainings (as `train.experiments --quick` uses it): about
+    half the compile time of each program on CPU, and compile is nearly all of a tiny run. Restored afterwards,
+    since pytest-xdist runs other test files in the same process."""
+    import jax
+
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", True)
+    yield
+    jax.config.update("jax_disable_most_optimizations", before)
+
+
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
     out = tmp_path_factory.mktemp("full")
