@@ -83,6 +83,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import hashlib
 import io
 import json
 import math
@@ -460,11 +461,8 @@ class Runner:
 
         from mjx_grasp import baselines
         from mjx_grasp import env as env_lib
-        from mjx_grasp import pregrasps
-
-        import hashlib
-
         from mjx_grasp import objects as objects_lib
+        from mjx_grasp import pregrasps
         from mjx_grasp import scene as scene_lib
 
         a = self.a
@@ -550,8 +548,7 @@ class Runner:
             ok = np.asarray(ct["outcomes"][ids_key], bool)
         else:
             if ct["rollout"] is None:         # action from the cache, outcome on these pre-grasps not yet run
-                n_train = ct["info"]["grid_train_pregrasps"]
-                ct["rollout"] = self._ct_rollout(name, len(ct["info"]["grid"]) * n_train)
+                ct["rollout"] = self._ct_rollout(name, len(ids))
             out = ct["rollout"](ids, ct["info"]["action"])
             ok = np.asarray(out["success"], bool)
             ct["outcomes"][ids_key] = [bool(x) for x in ok]
