@@ -5,6 +5,7 @@
 #   bash benchmarks/gpu_session.sh short       # least device time: score pass, then throughput
 #   bash benchmarks/gpu_session.sh table2      # issue 6: Table II at the GPU size the budget allows
 #   bash benchmarks/gpu_session.sh table2all [ENVS] [TRAIN_S]   # issue 6: Table II, all five objects, one call
+#   bash benchmarks/gpu_session.sh trainspeed [ENVS] [ITERS]     # issue 7: a paper-preset iteration's split
 # On the lent machine, with .whl carried (see README). Logs and JSON go to $OUT, packed into $OUT/session.tgz.
 set -o pipefail
 # SKIP_SETUP=1 (with the venv active, no GPU) runs a stage on this machine, e.g. the CPU smoke run of table2all:
@@ -35,34 +36,45 @@ throughput_rest() {
   [ $rem -gt 40 ] && timeout $rem python3 benchmarks/throughput.py --objects drill tape donut bottle hammer \
     --batch-sizes 65536 --steps 20 --repeats 2 --out $OUT/throughput.json 2>&1 | w throughput.log
 }
-# Table II for all five objects: ten processes (object x {C, -C}) share the GPU, each trains for $2 wall-clock
-# seconds (compile included; --train-time-limit) with $1 envs, then is tested on every test pre-grasp.
-# Do not run the baselines beside it: with twenty processes on one H200 (2026-12-13) the first iteration took
-# 140-190 s and 300 s of training gave 6-21 iterations.
+# Table II for all five objects: five processes (one an object) share the GPU; each trains the object's -C and
+# C policies as two runs of one program (train.experiments' paired columns: one compile, not two) for $2
+# wall-clock seconds (compile included; --train-time-limit) with $1 envs a policy, tests both on every test
+# pre-grasp, then runs the CT grid (cached in the run folder's ct/, so a continued call does not redo it).
+# History (2026-12-13, H100): ten processes (object x column) compiling at once took 185-221 s, on a fresh
+# machine 331-374 s, for the first iteration; then 15-20 s an iteration at 1,024 envs.
 # Calls add up: the runs live in $T2_DIR (default runs/table2all, git-ignored), which stays on a warm machine
 # between calls, as does the XLA compilation cache (.jax_cache): the same command again on the warm machine
-# continues every training from its checkpoint without recompiling (the first call's ~200 s of concurrent
-# compiles). A copy of the runs (checkpoints, CT caches, tables) comes back in the archive under table2/;
-# T2_RESUME=DIR (such a copy, carried in the working tree) seeds an empty $T2_DIR on a fresh machine.
+# continues every training from its checkpoint without recompiling. A copy of the runs (checkpoints, CT caches,
+# tables) comes back in the archive under table2/; T2_RESUME=DIR (such a copy, carried in the working tree)
+# seeds an empty $T2_DIR on a fresh machine, T2_CACHE=FILE (a jax_cache.tgz that came back, carried) seeds
+# the compilation cache (same GPU kind and jax only: XLA keys its entries by both), T2_CT=DIR the CT caches.
 table2_all() {
   local dir=${T2_DIR:-runs/table2all}
   mkdir -p $dir
   if [ -n "${T2_RESUME:-}" ] && [ -z "$(ls -A $dir)" ]; then cp -r "$T2_RESUME"/. $dir/ && echo "seeded from $T2_RESUME"; fi
+  if [ -n "${T2_CACHE:-}" ] && [ -f "$T2_CACHE" ]; then tar xzf "$T2_CACHE" && echo "compile cache from $T2_CACHE"; fi
+  # T2_CT=DIR of <object>.json CT caches that came back (e.g. results/table2/gpu-2026-12-13-h100-call2/ct): each
+  # is used only if its key (settings, pre-grasp and scene hashes, platform, mujoco) still matches.
+  for o in $OBJS; do
+    if [ -n "${T2_CT:-}" ] && [ -f "$T2_CT/$o.json" ] && [ ! -f "$dir/$o/ct/$o.json" ]; then
+      mkdir -p $dir/$o/ct && cp "$T2_CT/$o.json" $dir/$o/ct/ && echo "CT cache of $o from $T2_CT"; fi
+  done
   echo "runs in $dir: $(ls $dir | tr '\n' ' ')"
-  # CT once an object, by its -C process after the training (the C process skips it; merge takes it from -C);
-  # its action and outcome are cached in the run folder (ct/), so a continued call does not redo the grid.
-  for o in $OBJS; do for c in C -C; do
-    local ct=""; [ "$c" = C ] && ct=--skip-ct
+  for o in $OBJS; do
     ( t0=$SECONDS; timeout $3 python3 -m train.experiments --table 2 --objects $o --preset ${T2_PRESET:-short} \
         --num-envs $1 --iterations 400 --train-time-limit $2 --max-kl 0.01 --checkpoint-every 10 \
-        --columns="$c" $ct ${T2_EXTRA:-} --out $dir/$o$c; echo "wall_s $o $c $((SECONDS - t0))" ) > $OUT/table2_$o$c.log 2>&1 &
-  done; done
+        ${T2_EXTRA:-} --out $dir/$o; echo "wall_s $o $((SECONDS - t0))" ) > $OUT/table2_$o.log 2>&1 &
+  done
   wait
-  grep -h -v -i warp $OUT/table2_*.log | grep "wall_s\\|iteration(s)\\|: [0-9.]* \\[\\|rror" | tail -n 60
+  grep -h -v -i warp $OUT/table2_*.log | grep "wall_s\\|iteration(s)\\|: [0-9.]* \\[\\|CT \\|rror" | tail -n 60
   local done_dirs=$(ls -d $dir/*/table2.json 2>/dev/null | xargs -r -n1 dirname)
   [ -n "$done_dirs" ] && python3 -m train.experiments --table 2 --merge $done_dirs --out $OUT/table2_merged \
     2>&1 | grep -v -i warp | tail -n 30
   mkdir -p $OUT/table2 && cp -r $dir/. $OUT/table2/
+  # The compilation cache comes back when it fits one returned file (16 MiB); its size is printed either way.
+  du -sh .jax_cache 2>/dev/null
+  tar czf /tmp/jax_cache.tgz .jax_cache 2>/dev/null && [ $(stat -c %s /tmp/jax_cache.tgz) -lt 15000000 ] \
+    && mv /tmp/jax_cache.tgz $OUT/ || ls -la /tmp/jax_cache.tgz 2>/dev/null
 }
 case "${1:-speed}" in
 speed)
@@ -77,6 +89,12 @@ speed)
   timeout 70 python3 benchmarks/throughput.py --objects drill --batch-sizes 131072 --steps 20 --repeats 2 \
     --no-c --out $OUT/throughput_batch.json 2>&1 | w throughput_batch.log
   ;;
+trainspeed)
+  # Issue 7's training targets: one paper-preset TRPO iteration of the drill split into rollout / preparation /
+  # policy update / value fit, compile times, then a short training towards a train success rate.
+  timeout ${LIMIT:-540} python3 benchmarks/train_speed.py --objects drill --preset paper --num-envs ${2:-4096} \
+    --repeats 2 --iterations ${3:-10} --target 0.5 --out $OUT/train_speed.json 2>&1 | w train_speed.log
+  ;;
 baselines)
   # One process per object, concurrently: their compiles (host CPU) overlap the others' GPU time.
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -90,17 +108,14 @@ baselines)
   mkdir -p $OUT/pregrasps; cp assets/pregrasps/*.npz $OUT/pregrasps/
   ;;
 table2)
-  # Table II for one object at the size one call allows (short preset: 1 s of control + the drop test),
-  # the two learned columns as two concurrent processes (their compiles overlap).
+  # Table II for one object at the size one call allows (short preset: 1 s of control + the drop test), the
+  # -C and C policies paired in one program.
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
   obj=${2:-drill}; iters=${3:-40}
-  for c in C -C; do
-    ( t0=$SECONDS; timeout 560 python3 -m train.experiments --table 2 --objects $obj --preset short \
-        --num-envs 2048 --iterations $iters --max-kl 0.01 --columns="$c" --out $OUT/table2/$obj/col$c
-      echo "wall_s $c $((SECONDS - t0))" ) > $OUT/table2_$obj$c.log 2>&1 &
-  done
-  wait
-  grep -h -v -i warp $OUT/table2_*.log | tail -n 80
+  t0=$SECONDS; timeout 560 python3 -m train.experiments --table 2 --objects $obj --preset short \
+      --num-envs 2048 --iterations $iters --max-kl 0.01 --out $OUT/table2/$obj 2>&1 | grep -v -i warp \
+      | tee $OUT/table2_$obj.log | tail -n 80
+  echo "wall_s $((SECONDS - t0))"
   ;;
 table2all)
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -131,6 +146,8 @@ throughput)
 *) echo "unknown stage $1"; exit 2;;
 esac
 # At most 8 files come back from $OUT (device README, Limits): everything travels as one archive.
-( cd "$OUT" && tar czf /tmp/session.tgz . && find "$OUT" -mindepth 1 -delete && mv /tmp/session.tgz "$OUT/session.tgz" )
+# The compilation cache (table2all) stays a file of its own.
+( cd "$OUT" && tar czf /tmp/session.tgz --exclude=./jax_cache.tgz . && find "$OUT" -mindepth 1 ! -name jax_cache.tgz -delete \
+  && mv /tmp/session.tgz "$OUT/session.tgz" )
 ls -la "$OUT"
 true

@@ -125,6 +125,11 @@ def make_config(preset: str = "paper", **overrides) -> EnvConfig:
     return cfg
 
 
+# Observation layout (module docstring): obs[:, :STATE_SIZE] state, then with contacts the 9 x 3 link forces.
+STATE_SIZE = 17
+CONTACT_SIZE = 27
+
+
 class _ObjectScene:
     """Static, host-side pieces of one object's scene: the models and the pre-grasp table as device arrays."""
 
@@ -184,7 +189,7 @@ class GraspEnv:
 
     @property
     def observation_size(self) -> int:
-        return 17 + (27 if self.cfg.contacts else 0)
+        return STATE_SIZE + (CONTACT_SIZE if self.cfg.contacts else 0)
 
     @property
     def action_size(self) -> int:
@@ -392,7 +397,7 @@ class GraspEnv:
         quat = quat * jnp.where(quat[:, :1] < 0, -1.0, 1.0)
         parts = [q["joints"], pos, quat, q["twist_palm"]]
         if cfg.contacts:
-            parts.append(q["link_forces"].reshape(self.num_envs, 27))
+            parts.append(q["link_forces"].reshape(self.num_envs, CONTACT_SIZE))
         obs = jnp.concatenate(parts, axis=-1)
         return jnp.where(jnp.isfinite(obs), obs, 0.0)
 

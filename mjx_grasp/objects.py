@@ -923,8 +923,10 @@ def mjcf(model: ObjectModel, body_name: str = "object", share_meshes: bool = Tru
                 geoms.append(f'<geom type="mesh" mesh="{gname}" {common}/>')
             else:
                 asset, r, t = found
-                geoms.append(f'<geom type="mesh" mesh="{asset}" pos="{_fmt(t)}" quat="{_fmt(_quat_wxyz(r))}" '
-                             f'{common}/>')
+                # Rounded to 1e-12 (+ 0.0 turns -0.0 into 0.0): the SVD's last bits differ between machines'
+                # LAPACKs, and a 1e-17 that prints as "-3e-18" elsewhere would change the scene's XML and hash.
+                t, q = np.round(t, 12) + 0.0, np.round(_quat_wxyz(r), 12) + 0.0
+                geoms.append(f'<geom type="mesh" mesh="{asset}" pos="{_fmt(t)}" quat="{_fmt(q)}" {common}/>')
         elif p.kind in ("capsule", "box", "sphere"):
             geoms.append(f'<geom type="{p.kind}" size="{_fmt(p.size)}" pos="{_fmt(p.pos)}" '
                          f'quat="{_fmt(p.quat)}" {common}/>')

@@ -139,7 +139,7 @@ def test_merge_takes_each_learned_cell_from_the_run_that_trained_it(tmp_path):
 
 
 def test_merge_takes_ct_from_the_run_that_computed_it(tmp_path):
-    """gpu_session.sh table2all: the C process runs with --skip-ct, the -C process computes CT."""
+    """One process a column (--columns), the C one with --skip-ct: merge takes CT from the -C process."""
     full = _synthetic(2)
     name = "drill"
     for col in ("C", "-C"):
@@ -213,17 +213,17 @@ def test_paper_numbers_are_spec_s1():
 # ------------------------------------------------------------------------------------------- end to end
 
 
-# Every table's code path, with contacts only: each learned column is one more compiled training and
-# evaluation (about 30-40 s each on 2 cores); the no-contacts columns differ only in the observation size.
-# Table III's "C -N" is Table II's "C" policy, evaluated under noise.
-COLUMNS = ("C", "C -N", "C N")
+# Every table's code path: each training is one more compiled program and evaluation (about 30-40 s each on
+# 2 cores). Tables I and II run -C and C, paired in one program each; Table III's "C -N" is Table II's pair's
+# "C" policy evaluated under noise, and "C N" (its partner not asked for) trains alone: both paths.
+COLUMNS = ("-C", "C", "C -N", "C N")
 
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("experiments")
     cmd = [sys.executable, "-m", "train.experiments", "--table", "1", "2", "3", "--quick", "--out", str(out),
-           "--columns", *COLUMNS, "--train-time-limit", "100000"]
+           "--columns", *(c.replace("-C", "noC") for c in COLUMNS), "--train-time-limit", "100000"]
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, f"{' '.join(cmd)} failed:\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}"
     return out, r.stdout
@@ -257,17 +257,29 @@ def test_quick_table_end_to_end(quick_run, table):
             assert c["training"]["iterations"] == ex.QUICK.iterations and c["training"]["wall_s"] > 0
             assert c["training"]["iterations_done"] == ex.QUICK.iterations   # the time limit was not reached
     verdicts = data["verdicts"]
-    assert all(p["verdict"] == "n/a" for p in verdicts["contacts >= no contacts"]["pairs"])   # -C not run
-    assert {p["verdict"] for p in verdicts["learned > CT"]["pairs"]} <= {
-        "holds (resolved)", "reversed (resolved)", "not resolved", "n/a"}
+    outcomes = {"holds (resolved)", "reversed (resolved)", "not resolved"}
+    contacts_pairs = verdicts["contacts >= no contacts"]["pairs"]
+    if table == 3:   # -C -N, -C N not run
+        assert all(p["verdict"] == "n/a" for p in contacts_pairs)
+    else:
+        assert [p["verdict"] in outcomes for p in contacts_pairs] == [True]
+    assert {p["verdict"] for p in verdicts["learned > CT"]["pairs"]} <= outcomes | {"n/a"}
+    if table in (1, 2):   # -C and C: one training of both, the -C runs blind to contacts
+        tr = cells["C"]["training"]
+        assert cells["-C"]["training"]["run_dir"] == tr["run_dir"] and "-pair-" in Path(tr["run_dir"]).name
+        runs = 2 * (ex.QUICK.pregrasps if table == 1 else 1)
+        assert tr["num_runs"] == runs
+        args = json.loads((Path(tr["run_dir"]) / "args.json").read_text())
+        assert args["paired"] == ["-C"] * (runs // 2) + ["C"] * (runs // 2) and args["contacts"]
+        assert "trained as runs of one program" in (out / f"table{table}.md").read_text()
     if table == 1:
         assert cells["C"]["replica_agreement"] == 1.0
-        assert cells["C"]["training"]["num_runs"] == ex.QUICK.pregrasps
-        assert cells["C"]["training"]["num_envs"] == ex.QUICK.pregrasps * ex.QUICK.envs_per_pregrasp
-    if table == 3:  # the -N policies are Table II's, trained once
+        assert cells["C"]["training"]["num_envs"] == 2 * ex.QUICK.pregrasps * ex.QUICK.envs_per_pregrasp
+    if table == 3:  # the -N policies are Table II's, trained once; "C N" alone
         t2 = json.loads((out / "table2.json").read_text())["rows"]["donut"]["cells"]
         assert cells["C -N"]["training"]["run_dir"] == t2["C"]["training"]["run_dir"]
         assert cells["C -N"]["test_noise"] and not t2["C"]["test_noise"]
+        assert cells["C N"]["training"]["num_runs"] == 1 and "-C-N-" in Path(cells["C N"]["training"]["run_dir"]).name
     rows = list(csv.DictReader((out / f"table{table}.csv").open()))
     assert [r["column"] for r in rows] == list(ex.columns(table))
     md = (out / f"table{table}.md").read_text()

@@ -331,3 +331,53 @@ def test_damaged_or_foreign_checkpoints_are_refused(tmp_path):
     fresh, _ = train(SMALL, CONFIG, seed=1, iterations=1, checkpoint_dir=tmp_path / "empty", resume=True)
     assert int(fresh.iteration) == 1
 
+
+
+# ------------------------------------------------------------------------------ runs that see less
+
+
+def test_unseen_inputs_get_no_weight_and_leave_the_policy_unchanged(tmp_path):
+    """Runs of one program that observe different dimensions (train.experiments' -C / C pairs).
+
+    Run 0 does not see the goal (dims 4, 5): its first-layer weights on them keep their initial values (no
+    gradient ever reaches them), and its actions do not depend on the goal. Run 1 sees everything and learns
+    to use it. Resuming with another mask is refused.
+    """
+    from train.trpo import act, policy_of
+
+    env = dataclasses.replace(SMALL, num_envs=32)
+    seen = np.ones((2, env.observation_size), np.float32)
+    seen[0, 4:6] = 0.0
+    init = init_state(env, CONFIG, num_runs=2, seed=3, obs_seen=seen)
+    state, _ = train(env, CONFIG, num_runs=2, seed=3, iterations=2, obs_seen=seen, checkpoint_dir=tmp_path)
+    np.testing.assert_array_equal(state.normaliser.seen, seen)
+    for params0, params in ((init.policy.mean[0], state.policy.mean[0]), (init.value.mlp[0], state.value.mlp[0])):
+        np.testing.assert_array_equal(params.kernel[0, 4:6], params0.kernel[0, 4:6])
+        assert not np.allclose(params.kernel[0, :4], params0.kernel[0, :4])    # the seen inputs did train
+        assert not np.allclose(params.kernel[1, 4:6], params0.kernel[1, 4:6])  # and run 1's goal weights
+    obs = jnp.asarray(np.random.default_rng(0).normal(size=(5, env.observation_size)), jnp.float32)
+    moved = obs.at[:, 4:6].add(3.0)
+    a0 = [act(*policy_of(state, 0), o, deterministic=True) for o in (obs, moved)]
+    a1 = [act(*policy_of(state, 1), o, deterministic=True) for o in (obs, moved)]
+    np.testing.assert_array_equal(a0[0], a0[1])
+    assert not np.allclose(a1[0], a1[1])
+    with pytest.raises(ckpt.CheckpointError, match="other settings"):
+        train(env, CONFIG, num_runs=2, seed=3, iterations=3, checkpoint_dir=tmp_path, resume=True)
+    with pytest.raises(ValueError, match="obs_seen"):
+        init_state(env, CONFIG, num_runs=2, obs_seen=seen[:1])
+
+
+def test_checkpoint_from_before_the_seen_field_loads_as_seeing_everything(tmp_path):
+    from flax import serialization
+
+    state = init_state(SMALL, CONFIG, num_runs=1, seed=0)
+    old = serialization.to_state_dict(jax.device_get(state))
+    del old["normaliser"]["seen"]                                   # as written before 2026-12-13
+    path = ckpt.save(tmp_path, 1, old, {}, {})
+    restored, *_ = ckpt.load(path, init_state(SMALL, CONFIG, num_runs=1, seed=9))
+    _assert_trees_equal(restored, state)
+    np.testing.assert_array_equal(restored.normaliser.seen, np.ones((1, SMALL.observation_size)))
+    del old["normaliser"]["var"]                                    # any other missing leaf is still refused
+    path = ckpt.save(tmp_path, 2, old, {}, {})
+    with pytest.raises(ckpt.CheckpointError, match="structure"):
+        ckpt.load(path, state)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import re
 from pathlib import Path
@@ -22,6 +23,7 @@ import numpy as np
 from flax import serialization
 
 T = TypeVar("T")
+log = logging.getLogger(__name__)
 
 FORMAT = "mjx-grasp-checkpoint"
 VERSION = 1
@@ -31,6 +33,26 @@ _TMP_PREFIX = ".tmp-ckpt_"
 
 class CheckpointError(RuntimeError):
     """A checkpoint file is incomplete, corrupted or does not fit what it is restored into."""
+
+
+# Fields added after checkpoints were first written, whose template value is what an older checkpoint's run did:
+# `load` takes them from the template when a file lacks them (and says so), and refuses any other missing leaf.
+#   seen (normalize.Normaliser, 2026-12-13): the observed dimensions; older runs observed all (ones).
+BACKFILL = frozenset({"seen"})
+
+
+def _backfill(template_sd: Any, sd: Any, path: str = "") -> list[str]:
+    """Copy BACKFILL keys missing from state dict `sd` out of `template_sd`, in place; returns their paths."""
+    filled = []
+    if isinstance(template_sd, dict) and isinstance(sd, dict):
+        for k, v in template_sd.items():
+            if k not in sd:
+                if k in BACKFILL:
+                    sd[k] = v
+                    filled.append(f"{path}/{k}")
+            else:
+                filled += _backfill(v, sd[k], f"{path}/{k}")
+    return filled
 
 
 def path_for(directory: str | os.PathLike, step: int) -> Path:
@@ -129,9 +151,13 @@ def read(path: str | os.PathLike) -> tuple[int, dict[str, Any], dict[str, Any], 
 def load(path: str | os.PathLike, template: T) -> tuple[T, int, dict[str, Any], dict[str, np.ndarray]]:
     """Restore a checkpoint into the structure of `template`: (tree, step, meta, extra).
 
-    Raises CheckpointError unless every leaf exists with the template's shape and dtype.
+    Raises CheckpointError unless every leaf exists with the template's shape and dtype (fields in BACKFILL,
+    added since, are taken from the template when the file predates them).
     """
     step, meta, state_dict, extra = read(path)
+    filled = _backfill(serialization.to_state_dict(jax.device_get(template)), state_dict)
+    if filled:
+        log.warning("%s: predates %s; taken from the template (their old meaning)", path, ", ".join(filled))
     try:
         tree = serialization.from_state_dict(template, state_dict)
     except Exception as e:

@@ -49,6 +49,15 @@ the claimed order, "reversed (resolved)" when disjoint in the other order, and "
 ``--columns`` runs only the named learned columns (e.g. ``--columns C "C N"``); the others read "not run" and
 their comparisons "n/a". The tests use it to cover every table's code path with fewer compiled programs.
 
+Paired columns (default; ``--separate-columns`` turns it off): a -C policy and its C partner (same table, same
+training noise) are trained as runs of one program on the contacts env, the -C runs with their 27 contact inputs
+zeroed after normalisation (`normalize.Normaliser.seen`), and both are tested by one evaluation program. That
+is the same learner as a 17-input one: the zeroed inputs' weights get no gradient and, under the orthogonal
+init, the other first-layer weights are distributed as a 17-input network's, so only the random streams differ
+(with S seeds, -C seed s is run s, C seed s run S + s, each initialised from seed + run). What it buys: one
+compile of the env step, the TRPO iteration and the evaluation instead of two, and on a shared GPU half the
+processes.
+
 Outputs under ``--out`` (default ``results/``; with ``--quick`` ``results/quick/``): ``table<N>.md``,
 ``table<N>.csv`` (one row per cell), ``table<N>.png`` (bar chart with the paper's values as markers),
 ``table<N>.json`` (everything: settings, device, every cell with per-seed counts and the ids of the pre-grasps
@@ -142,6 +151,22 @@ def columns(table: int) -> tuple[str, ...]:
     return BASELINE_COLUMNS + tuple(LEARNED[table])
 
 
+def partner(table: int, column: str) -> str:
+    """The learned column of ``table`` with the other contacts setting and the same training noise."""
+    contacts, noise = LEARNED[table][column]
+    return next(c for c, v in LEARNED[table].items() if v == (not contacts, noise))
+
+
+def contact_seen(num_runs_each: int) -> np.ndarray:
+    """obs_seen [2S, 44] of a pair: runs 0..S-1 (-C) see the 17 state dimensions only, runs S..2S-1 (C) all."""
+    from mjx_grasp import env as env_lib
+
+    d = env_lib.STATE_SIZE + env_lib.CONTACT_SIZE
+    seen = np.ones((2 * num_runs_each, d), np.float32)
+    seen[:num_runs_each, env_lib.STATE_SIZE:] = 0.0
+    return seen
+
+
 # ---------------------------------------------------------------------------------------------- settings
 
 
@@ -184,7 +209,11 @@ def parser() -> argparse.ArgumentParser:
                    help="Table I draws its pre-grasps from this split (default test)")
     p.add_argument("--columns", nargs="+", default=None, metavar="COLUMN",
                    help="run only these learned columns (of -C, C; -C -N, C -N, -C N, C N), the others read "
-                        "'not run' (default: all)")
+                        "'not run' (default: all); 'noC' spells '-C' where the shell word would start with '-' "
+                        "(--columns noC C)")
+    p.add_argument("--separate-columns", action="store_true",
+                   help="train every learned column as its own program (default: -C and C paired in one, the -C "
+                        "runs' contact inputs zeroed)")
     p.add_argument("--seeds", type=int, default=1, help="independent runs of every policy, trained at once (1)")
     p.add_argument("--seed", type=int, default=0, help="first seed; run k of a training is seed + k")
     p.add_argument("--trpo-preset", default="baselines", help="TRPO preset (train.trpo.PRESETS)")
@@ -233,6 +262,9 @@ def resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Names
     if a.train_time_limit is not None and not a.train_time_limit > 0:
         p.error("--train-time-limit must be > 0 seconds")
     known = {c for t in LEARNED.values() for c in t}
+    if a.columns is not None:
+        # argparse takes a lone "-C" for an option: "noC" is its spelling inside a list of columns.
+        a.columns = ["-C" + c[3:] if c.startswith("noC") else c for c in a.columns]
     if a.columns is not None and not set(a.columns) <= known:
         p.error(f"unknown --columns {sorted(set(a.columns) - known)}: expected some of {sorted(known)}")
     if a.out is None:
@@ -392,8 +424,9 @@ class Runner:
             self.psets[name] = pregrasps.load(name)
         return self.psets[name]
 
-    def _train(self, key: tuple, env, num_runs: int, run_dir: Path, args_json: dict, label: str) -> dict:
-        """Train (or resume / reuse) ``num_runs`` runs on ``env``; cached under ``key``."""
+    def _train(self, key: tuple, env, num_runs: int, run_dir: Path, args_json: dict, label: str,
+               obs_seen: np.ndarray | None = None) -> dict:
+        """Train (or resume / reuse) ``num_runs`` runs on ``env``; cached under ``key``. obs_seen: see trpo.train."""
         if key in self.trainings:
             return self.trainings[key]
         from train import checkpoint as ckpt
@@ -423,7 +456,7 @@ class Runner:
                                     log_fn=log_fn, checkpoint_dir=ckpt_dir, checkpoint_every=a.checkpoint_every,
                                     keep_checkpoints=2, resume=a.resume,
                                     iterations_per_call=a.iterations_per_call,
-                                    time_limit_s=a.train_time_limit)
+                                    time_limit_s=a.train_time_limit, obs_seen=obs_seen)
         wall = time.perf_counter() - t_start
         earlier = 0.0
         if times and len(times) < a.iterations and (run_dir / "summary.json").exists():  # resumed mid-way
@@ -573,6 +606,11 @@ class Runner:
         rng = np.random.default_rng([self.a.seed, objects_lib.OBJECTS.index(name), 1])
         return np.sort(rng.choice(pool, self.a.pregrasps, replace=False))
 
+    def paired(self, table: int, column: str) -> bool:
+        """Whether ``column`` trains in one program with its contacts partner (both requested, not turned off)."""
+        a = self.a
+        return not a.separate_columns and (a.columns is None or partner(table, column) in a.columns)
+
     def table1_learned(self, name: str, column: str, contacts: bool, ids: np.ndarray) -> Cell:
         import jax
 
@@ -582,22 +620,34 @@ class Runner:
         a = self.a
         s, m, p = a.seeds, a.envs_per_pregrasp, len(ids)
         runs = p * s
-        # Run k = pregrasp (k // S), seed (k % S); run k owns envs k*M .. (k+1)*M - 1.
-        env_ids = np.repeat(ids, s * m)
-        key = ("single", name, contacts, tuple(int(i) for i in ids))
+        pair = self.paired(1, column)
+        ids_key = tuple(int(i) for i in ids)
+        # Run k = pregrasp (k // S), seed (k % S); run k owns envs k*M .. (k+1)*M - 1. Paired: the -C block of
+        # P x S runs, then the C block.
+        key = ("single-pair", name, ids_key) if pair else ("single", name, contacts, ids_key)
         if key not in self.trainings:
-            env = make_env((name,), contacts=contacts, pose_noise=False, preset=a.preset, pregrasps=[self.pset(name)],
-                           pregrasp_ids=[env_ids], num_envs=runs * m)
-            variant = _variant_name(contacts, False)
+            blocks = 2 if pair else 1
+            env_ids = np.tile(np.repeat(ids, s * m), blocks)
+            env = make_env((name,), contacts=contacts or pair, pose_noise=False, preset=a.preset,
+                           pregrasps=[self.pset(name)], pregrasp_ids=[env_ids], num_envs=blocks * runs * m)
+            variant = "pair" if pair else _variant_name(contacts, False)
             run_dir = (self.out / "runs" / "single"
                        / f"{name}-{variant}-{a.preset}-{a.table1_split}-P{p}xM{m}-S{s}-seed{a.seed}")
-            args = self._args_json(name, contacts, False, m, runs, table=1,
-                                   run_pregrasp=[int(i) for i in np.repeat(ids, s)], pregrasp_index="absolute")
-            self._train(key, env, runs, run_dir, args, f"T1 {name} {column}")
+            seen = np.repeat(contact_seen(1), runs, axis=0) if pair else None
+            extra = {"paired": ["-C"] * runs + ["C"] * runs} if pair else {}
+            args = self._args_json(name, contacts or pair, False, m, blocks * runs, table=1,
+                                   run_pregrasp=[int(i) for i in np.tile(np.repeat(ids, s), blocks)],
+                                   pregrasp_index="absolute", **extra)
+            label = f"T1 {name} " + ("-C+C" if pair else column)
+            self._train(key, env, blocks * runs, run_dir, args, label, obs_seen=seen)
         tr = self.trainings[key]
         t0 = time.perf_counter()
-        out = trpo.evaluate(tr["env"], tr["state"], key=jax.random.PRNGKey(a.seed), deterministic=True)
-        success = np.asarray(out["success"]) > 0.5                   # [K, M]
+        if "eval" not in tr:   # one evaluation of the whole program: both columns of a pair
+            out = trpo.evaluate(tr["env"], tr["state"], key=jax.random.PRNGKey(a.seed), deterministic=True)
+            tr["eval"] = np.asarray(out["success"]) > 0.5            # [K, M]
+        success = tr["eval"]
+        if pair:
+            success = success[runs:] if contacts else success[:runs]
         agreement = float(np.mean(success == success[:, :1]))
         first = success[:, 0].reshape(p, s)                          # [P, S]: each policy tested once
         cell = learned_cell(column, [first[:, j] for j in range(s)], ids, PAPER[1][name][column],
@@ -610,22 +660,33 @@ class Runner:
         from mjx_grasp import make_env
 
         a = self.a
-        key = ("multi", name, contacts, train_noise)
+        pair_key = ("multi-pair", name, train_noise)
+        # A pair trained for another table (II's -C/C are III's -C -N/C -N) is reused even where this table's
+        # partner column is not requested.
+        pair = pair_key in self.trainings or self.paired(table, column)
+        key = pair_key if pair else ("multi", name, contacts, train_noise)
         if key not in self.trainings:
-            env = make_env((name,), contacts=contacts, pose_noise=train_noise, preset=a.preset,
-                           pregrasps=[self.pset(name)], num_envs=a.num_envs * a.seeds)
-            variant = _variant_name(contacts, train_noise)
+            runs = 2 * a.seeds if pair else a.seeds
+            env = make_env((name,), contacts=contacts or pair, pose_noise=train_noise, preset=a.preset,
+                           pregrasps=[self.pset(name)], num_envs=a.num_envs * runs)
+            variant = ("pair" + ("-N" if train_noise else "")) if pair else _variant_name(contacts, train_noise)
             run_dir = self.out / "runs" / "multi" / f"{name}-{variant}-{a.preset}-E{a.num_envs}-S{a.seeds}-seed{a.seed}"
-            args = self._args_json(name, contacts, train_noise, a.num_envs, a.seeds, table="2/3")
-            self._train(key, env, a.seeds, run_dir, args, f"T{table} {name} {column}")
+            extra = {"paired": ["-C"] * a.seeds + ["C"] * a.seeds} if pair else {}
+            args = self._args_json(name, contacts or pair, train_noise, a.num_envs, runs, table="2/3", **extra)
+            label = f"T{table} {name} " + (f"{partner(table, column)}+{column}" if pair and contacts
+                                           else f"{column}+{partner(table, column)}" if pair else column)
+            self._train(key, env, runs, run_dir, args, label, obs_seen=contact_seen(a.seeds) if pair else None)
         tr = self.trainings[key]
         test_noise = TEST_NOISE[table]
         t0 = time.perf_counter()
         ids = self.test_ids(name)
         per_seed = []
         for s in range(a.seeds):
-            # The same evaluation key for every policy (common random numbers for the noisy Table III).
-            per_seed.append(self.evaluate_split(tr["state"], s, name, ids, contacts, test_noise, a.seed + s))
+            # The same evaluation key for every policy (common random numbers for the noisy Table III). A pair's
+            # -C runs are tested on the contacts env: their normaliser zeroes the contact inputs.
+            run = s + (a.seeds if pair and contacts else 0)
+            per_seed.append(self.evaluate_split(tr["state"], run, name, ids, contacts or pair, test_noise,
+                                                a.seed + s))
         return learned_cell(column, per_seed, ids, PAPER[table][name][column], test_noise=test_noise,
                             seconds_eval=round(time.perf_counter() - t0, 2), training=tr["record"])
 
@@ -802,7 +863,7 @@ def markdown(result: dict, settings: dict) -> str:
                 lines.append(f"| {tr['label']} (`{Path(tr['run_dir']).name}`) | {tr['num_runs']} | {tr['num_envs']} | "
                              f"{tr.get('iterations_done', '?')} / {tr['iterations']} ({tr['iterations_this_call']}) | "
                              f"{tr['wall_s']} ({tr.get('wall_s_all_calls')}) | "
-                             f"{tr['first_iteration_s']} | {tr['mean_iteration_s_after_first']} | {tr['device']} |")
+                             f"{tr['first_iteration_s']} | {_or_dash(tr['mean_iteration_s_after_first'])} | {tr['device']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -823,7 +884,10 @@ def _settings_line(table: int, s: dict) -> str:
             " with pose noise" if table == 3 else "")
     ct = ("CT action from the grid on " + ("all" if s.get("ct_max_train") is None else f"the first {s['ct_max_train']}")
           + " train pre-grasps")
-    return f"{common}; {size}; {ct}."
+    # False, not absent: tables written before the pairing existed trained every column alone.
+    pair = ("; a -C column and its C partner, where both ran, trained as runs of one program (the -C runs' "
+            "contact inputs zeroed)" if s.get("separate_columns") is False else "")
+    return f"{common}; {size}; {ct}{pair}."
 
 
 def csv_text(result: dict) -> str:
@@ -929,6 +993,11 @@ def _cell_from_dict(d: dict) -> Cell:
     return Cell(d["column"], k=int(d["k"]), n=int(d["n"]), per_seed=[tuple(x) for x in d["per_seed"]],
                 paper=d.get("paper_pct"), note=d.get("note", ""), skipped=bool(d.get("skipped", False)),
                 detail={k: v for k, v in d.items() if k not in base})
+
+
+def _or_dash(x) -> str:
+    """A table cell: '-' where a figure does not exist (one iteration has no mean time after the first)."""
+    return "-" if x is None else str(x)
 
 
 def merge(table: int, sources: Sequence[str | os.PathLike], out: str | os.PathLike, rescore: bool = True) -> dict:

@@ -5,6 +5,11 @@ with mean 0 and variance 1, floors the variance at 1e-2 (std >= 0.1) and clips n
 +-5. We keep the same numbers but merge batches with the parallel (Chan et al.) mean/variance update instead
 of raw sums and sums of squares: with millions of samples an iteration, float32 sums of squares lose the
 variance to cancellation.
+
+``seen`` zeroes chosen dimensions after normalisation: a policy (and its value function) whose ``seen`` is 0 on
+the contact forces is a no-contacts policy. Its first-layer weights on those inputs get no gradient and, under
+the orthogonal init, the rest are distributed as a network built without them, so K policies that differ in what
+they observe can be trained as runs of one compiled program (train.experiments pairs -C with C this way).
 """
 
 from __future__ import annotations
@@ -16,21 +21,30 @@ from flax import struct
 
 @struct.dataclass
 class Normaliser:
-    """Running statistics of observations. mean, var: [D]; count: []."""
+    """Running statistics of observations. mean, var: [D]; count: []; seen: [D], 1 = observed, 0 = zeroed."""
 
     mean: jax.Array
     var: jax.Array
     count: jax.Array
+    seen: jax.Array
     clip: float = struct.field(pytree_node=False, default=5.0)
     var_floor: float = struct.field(pytree_node=False, default=1e-2)
 
 
-def init_normaliser(size: int, clip: float = 5.0, var_floor: float = 1e-2, count: float = 1e-2) -> Normaliser:
-    """Identity-like statistics (mean 0, var 1) with a small pseudo-count, for observations of `size`."""
+def init_normaliser(size: int, clip: float = 5.0, var_floor: float = 1e-2, count: float = 1e-2,
+                    seen: jax.Array | None = None) -> Normaliser:
+    """Identity-like statistics (mean 0, var 1) with a small pseudo-count, for observations of `size`.
+
+    seen: [size] of 0 / 1 (default all 1): the dimensions the policy observes.
+    """
+    seen = jnp.ones((size,), jnp.float32) if seen is None else jnp.asarray(seen, jnp.float32)
+    if seen.shape != (size,):
+        raise ValueError(f"seen must have shape ({size},), got {seen.shape}")
     return Normaliser(
         mean=jnp.zeros((size,), jnp.float32),
         var=jnp.ones((size,), jnp.float32),
         count=jnp.asarray(count, jnp.float32),
+        seen=seen,
         clip=clip,
         var_floor=var_floor,
     )
@@ -50,6 +64,6 @@ def update(stats: Normaliser, x: jax.Array) -> Normaliser:
 
 
 def normalise(stats: Normaliser, x: jax.Array) -> jax.Array:
-    """(x - mean) / std, clipped to +-clip. x: [..., D] -> [..., D]."""
+    """(x - mean) / std, clipped to +-clip, the unseen dimensions zeroed. x: [..., D] -> [..., D]."""
     std = jnp.sqrt(jnp.maximum(stats.var, stats.var_floor))
-    return jnp.clip((x - stats.mean) / std, -stats.clip, stats.clip)
+    return jnp.clip((x - stats.mean) / std, -stats.clip, stats.clip) * stats.seen

@@ -417,6 +417,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         params = (params_policy, norm)
         policy_fn = lambda p, obs: trpo.act(p[0], p[1], obs)  # noqa: E731
         source = str(path)
+        if "paired" in saved:   # train.experiments' -C / C pair: a -C run's normaliser zeroes the contact inputs
+            source += f" run {a.run} ({saved['paired'][a.run]})"
     else:
         contacts = bool(a.contacts) if a.contacts is not None else False
         params = jnp.asarray(a.ct_action, jnp.float32)

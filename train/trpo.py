@@ -164,21 +164,37 @@ def envs_per_run(env: Any, num_runs: int) -> int:
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
-def _init_run(obs_size: int, action_size: int, config: TRPOConfig, seed: jax.Array) -> tuple:
-    """Learner state of one run (no run axis), everything but the iteration counter."""
+def _init_run(obs_size: int, action_size: int, config: TRPOConfig, seed: jax.Array, seen: jax.Array) -> tuple:
+    """Learner state of one run (no run axis), everything but the iteration counter. seen: [obs_size]."""
     k_pi, k_v, k_loop = jax.random.split(jax.random.PRNGKey(seed), 3)
     policy = nets.init_policy(k_pi, obs_size, action_size, config.policy_hidden, config.init_log_std)
     value = nets.init_value(k_v, obs_size, config.value_hidden)
-    norm = init_normaliser(obs_size, config.obs_clip, config.obs_var_floor)
+    norm = init_normaliser(obs_size, config.obs_clip, config.obs_var_floor, seen=seen)
     return policy, value, _vf_optimizer(config).init(value), norm, k_loop
 
 
-def init_state(env: Any, config: TRPOConfig, num_runs: int = 1, seed: int = 0) -> TrainState:
-    """Fresh learner state for `num_runs` runs; run k is seeded with seed + k."""
+def check_obs_seen(obs_seen: Any, num_runs: int, obs_size: int) -> np.ndarray:
+    """obs_seen as a [K, D] float32 array of 0 / 1 (None: every run sees every dimension)."""
+    if obs_seen is None:
+        return np.ones((num_runs, obs_size), np.float32)
+    seen = np.asarray(obs_seen, np.float32)
+    if seen.shape != (num_runs, obs_size) or not np.isin(seen, (0.0, 1.0)).all():
+        raise ValueError(f"obs_seen must be a [{num_runs}, {obs_size}] array of 0 / 1, got shape {seen.shape}")
+    return seen
+
+
+def init_state(env: Any, config: TRPOConfig, num_runs: int = 1, seed: int = 0, obs_seen: Any = None) -> TrainState:
+    """Fresh learner state for `num_runs` runs; run k is seeded with seed + k.
+
+    obs_seen: [K, D] of 0 / 1, the observation dimensions run k's policy and value function see (the others are
+    zeroed after normalisation, `normalize.Normaliser.seen`); None: all of them.
+    """
     envs_per_run(env, num_runs)
+    seen = check_obs_seen(obs_seen, num_runs, env.observation_size)
     # One compiled init called K times, not a vmapped one: the orthogonal init's QR compiles for seconds, and a
     # vmapped version would compile again for every K.
-    runs = [_init_run(env.observation_size, env.action_size, config, jnp.uint32(seed + k)) for k in range(num_runs)]
+    runs = [_init_run(env.observation_size, env.action_size, config, jnp.uint32(seed + k), jnp.asarray(seen[k]))
+            for k in range(num_runs)]
     policy, value, opt_state, norm, keys = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
     return TrainState(policy, value, opt_state, norm, keys, jnp.asarray(0, jnp.int32))
 
@@ -570,9 +586,9 @@ def evaluate(
 # ---------------------------------------------------------------------------------------- training loop
 
 
-def _meta(env: Any, config: TRPOConfig, num_runs: int, seed: int) -> dict[str, Any]:
+def _meta(env: Any, config: TRPOConfig, num_runs: int, seed: int, obs_seen: Any = None) -> dict[str, Any]:
     """What a checkpoint must agree with to be resumed by this training run."""
-    return {
+    meta = {
         "config": dataclasses.asdict(config),
         "num_runs": num_runs,
         "seed": seed,
@@ -581,6 +597,10 @@ def _meta(env: Any, config: TRPOConfig, num_runs: int, seed: int) -> dict[str, A
         "action_size": env.action_size,
         "episode_length": env.episode_length,
     }
+    if obs_seen is not None:      # only then: checkpoints of runs that see everything keep their old meta
+        seen = check_obs_seen(obs_seen, num_runs, env.observation_size)
+        meta["obs_unseen"] = [np.flatnonzero(row == 0).tolist() for row in seen]
+    return meta
 
 
 def _resume(
@@ -619,6 +639,7 @@ def train(
     iterations_per_call: int = 1,
     mesh: jax.sharding.Mesh | None = None,
     time_limit_s: float | None = None,
+    obs_seen: Any = None,
 ) -> tuple[TrainState, dict[str, np.ndarray]]:
     """Train `num_runs` independent policies on `env` until `iterations` iterations are complete in total.
 
@@ -630,7 +651,8 @@ def train(
     checkpoint). `mesh` (train.sharding.make_mesh; None: one device) splits the env batch over its devices, the
     learner state replicated (data-parallel, the same result up to round-off). `time_limit_s` (wall-clock
     seconds from this call's start, compile included) stops early after the first call that ends past it, with a
-    checkpoint there (a later call with `resume` continues it): what a fixed device budget can train. Returns the
+    checkpoint there (a later call with `resume` continues it): what a fixed device budget can train. `obs_seen`
+    ([K, D] of 0 / 1, see `init_state`) lets runs differ in what they observe within one program. Returns the
     final state and the history {name: [iterations done, K]} (fewer than `iterations` rows when stopped early).
     """
     if iterations_per_call < 1 or checkpoint_every < 1:
@@ -638,9 +660,9 @@ def train(
     if time_limit_s is not None and not time_limit_s > 0:
         raise ValueError(f"time_limit_s must be > 0 seconds, got {time_limit_s}")
     t_start = time.monotonic()
-    state = init_state(env, config, num_runs, seed)
+    state = init_state(env, config, num_runs, seed, obs_seen)
     env = sharding.shard_env(env, sharding.make_mesh(1) if mesh is None else mesh, num_runs)
-    meta = _meta(env, config, num_runs, seed)
+    meta = _meta(env, config, num_runs, seed, obs_seen)
     history: dict[str, list[np.ndarray]] = {}
     if resume and checkpoint_dir is not None:
         restored = _resume(checkpoint_dir, state, meta)
