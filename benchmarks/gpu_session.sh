@@ -67,7 +67,9 @@ table2_all() {
   done
   wait
   grep -h -v -i warp $OUT/table2_*.log | grep "wall_s\\|iteration(s)\\|: [0-9.]* \\[\\|CT \\|rror" | tail -n 60
-  local done_dirs=$(ls -d $dir/*/table2.json 2>/dev/null | xargs -r -n1 dirname)
+  # This call's objects only: a folder of the older per-column layout (drillC/, drill-C/) would make merge refuse
+  # two trainings of one cell.
+  local done_dirs=$(for o in $OBJS; do [ -f $dir/$o/table2.json ] && echo $dir/$o; done)
   [ -n "$done_dirs" ] && python3 -m train.experiments --table 2 --merge $done_dirs --out $OUT/table2_merged \
     2>&1 | grep -v -i warp | tail -n 30
   mkdir -p $OUT/table2 && cp -r $dir/. $OUT/table2/

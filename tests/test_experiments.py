@@ -271,6 +271,8 @@ def test_quick_table_end_to_end(quick_run, table):
         assert tr["num_runs"] == runs
         args = json.loads((Path(tr["run_dir"]) / "args.json").read_text())
         assert args["paired"] == ["-C"] * (runs // 2) + ["C"] * (runs // 2) and args["contacts"]
+        assert list(tr["train_success"]) == ["-C", "C"]                  # the curve of each column apart
+        assert all(len(v) == ex.QUICK.iterations and all(0 <= x <= 1 for x in v) for v in tr["train_success"].values())
         assert "trained as runs of one program" in (out / f"table{table}.md").read_text()
     if table == 1:
         assert cells["C"]["replica_agreement"] == 1.0
@@ -280,6 +282,7 @@ def test_quick_table_end_to_end(quick_run, table):
         assert cells["C -N"]["training"]["run_dir"] == t2["C"]["training"]["run_dir"]
         assert cells["C -N"]["test_noise"] and not t2["C"]["test_noise"]
         assert cells["C N"]["training"]["num_runs"] == 1 and "-C-N-" in Path(cells["C N"]["training"]["run_dir"]).name
+        assert list(cells["C N"]["training"]["train_success"]) == ["all"]
     rows = list(csv.DictReader((out / f"table{table}.csv").open()))
     assert [r["column"] for r in rows] == list(ex.columns(table))
     md = (out / f"table{table}.md").read_text()
@@ -294,3 +297,21 @@ def test_quick_table_end_to_end(quick_run, table):
             run_dir = Path(c["training"]["run_dir"])
             assert json.loads((run_dir / "args.json").read_text())["objects"] == ["donut"]
             assert any((run_dir / "checkpoints").glob("ckpt_*.msgpack"))
+
+
+@pytest.mark.parametrize("tables, cols, want", [
+    # (tables, --columns, {(table, column): paired})
+    ([2], None, {(2, "-C"): True, (2, "C"): True}),
+    ([2], ["C"], {(2, "C"): False}),
+    # III's -N columns are II's policies: a partner asked for in either table pairs them in both.
+    ([2, 3], ["C", "noC -N", "C -N"], {(2, "C"): True, (3, "-C -N"): True, (3, "C -N"): True}),
+    ([2, 3], ["noC", "C N"], {(2, "-C"): False, (3, "C N"): False}),
+    ([1, 2], ["noC", "C"], {(1, "-C"): True, (1, "C"): True, (2, "C"): True}),
+])
+def test_columns_pair_when_both_policies_of_a_training_noise_are_asked_for(tmp_path, tables, cols, want):
+    p = ex.parser()
+    argv = ["--table", *map(str, tables), "--quick", "--out", str(tmp_path)] + (["--columns", *cols] if cols else [])
+    runner = ex.Runner(ex.resolve(p.parse_args(argv), p))
+    assert {k: runner.paired(*k) for k in want} == want
+    separate = ex.Runner(ex.resolve(p.parse_args(argv + ["--separate-columns"]), p))
+    assert not any(separate.paired(*k) for k in want)

@@ -425,8 +425,11 @@ class Runner:
         return self.psets[name]
 
     def _train(self, key: tuple, env, num_runs: int, run_dir: Path, args_json: dict, label: str,
-               obs_seen: np.ndarray | None = None) -> dict:
-        """Train (or resume / reuse) ``num_runs`` runs on ``env``; cached under ``key``. obs_seen: see trpo.train."""
+               obs_seen: np.ndarray | None = None, groups: dict[str, np.ndarray] | None = None) -> dict:
+        """Train (or resume / reuse) ``num_runs`` runs on ``env``; cached under ``key``. obs_seen: see trpo.train.
+
+        groups: column -> its run indices (a pair's -C and C runs), for the logged and recorded train success.
+        """
         if key in self.trainings:
             return self.trainings[key]
         from train import checkpoint as ckpt
@@ -443,13 +446,19 @@ class Runner:
         t_start = time.perf_counter()
         t_last = [t_start]
 
+        runs_of = groups or {"all": np.arange(num_runs)}
+
         def log_fn(i: int, m: dict[str, np.ndarray]) -> None:
             now = time.perf_counter()
             times.append(now - t_last[0])
             t_last[0] = now
-            if i == 0 or (i + 1) % max(1, a.iterations // 10) == 0 or i + 1 == a.iterations:
-                s = float(np.mean(m["success"])) if "success" in m else float("nan")
-                print(f"    {label}: iteration {i + 1}/{a.iterations}, train success {s:.3f}, "
+            # Every iteration on a time budget (few of them, each worth seeing), else ten lines a training.
+            if (a.train_time_limit is not None or i == 0 or (i + 1) % max(1, a.iterations // 10) == 0
+                    or i + 1 == a.iterations):
+                succ = np.asarray(m.get("success", np.full(num_runs, np.nan)))
+                s = ", ".join(f"{c} {float(np.mean(succ[r])):.3f}" for c, r in runs_of.items()) if groups else \
+                    f"{float(np.mean(succ)):.3f}"
+                print(f"    {label}: iteration {i + 1}/{a.iterations}, train success {s}, "
                       f"return {float(np.mean(m['episode_return'])):.2f}, {times[-1]:.1f} s", flush=True)
 
         state, history = trpo.train(env, self.config, num_runs=num_runs, seed=a.seed, iterations=a.iterations,
@@ -473,6 +482,9 @@ class Runner:
             "device": _device(),
             "final_train_success": (float(np.mean(history["success"][-1]))
                                     if history and "success" in history else None),
+            # Mean train success (stochastic policy, the iteration's own episodes) per iteration, per column.
+            "train_success": ({c: [round(float(x), 4) for x in np.asarray(history["success"])[:, r].mean(axis=1)]
+                               for c, r in runs_of.items()} if history and "success" in history else None),
         }
         _write(run_dir / "summary.json", json.dumps(record, indent=1))
         print(f"    {label}: {record['iterations_this_call']} iteration(s) in {wall:.1f} s "
@@ -606,10 +618,20 @@ class Runner:
         rng = np.random.default_rng([self.a.seed, objects_lib.OBJECTS.index(name), 1])
         return np.sort(rng.choice(pool, self.a.pregrasps, replace=False))
 
-    def paired(self, table: int, column: str) -> bool:
-        """Whether ``column`` trains in one program with its contacts partner (both requested, not turned off)."""
+    def requested(self, tables: Sequence[int], contacts: bool, noise: bool) -> bool:
+        """Whether a learned column of ``tables`` (among those run) trains the policy (contacts, noise)."""
         a = self.a
-        return not a.separate_columns and (a.columns is None or partner(table, column) in a.columns)
+        return any(LEARNED[t][c] == (contacts, noise) and (a.columns is None or c in a.columns)
+                   for t in tables if t in a.table for c in LEARNED[t])
+
+    def paired(self, table: int, column: str) -> bool:
+        """Whether ``column`` trains in one program with its contacts partner: both policies are asked for (Table
+        I: by Table I; II and III: by either, since III's -N columns are II's policies) and not turned off."""
+        if self.a.separate_columns:
+            return False
+        contacts, noise = LEARNED[table][column]
+        tables = (1,) if table == 1 else (2, 3)
+        return self.requested(tables, contacts, noise) and self.requested(tables, not contacts, noise)
 
     def table1_learned(self, name: str, column: str, contacts: bool, ids: np.ndarray) -> Cell:
         import jax
@@ -639,7 +661,8 @@ class Runner:
                                    run_pregrasp=[int(i) for i in np.tile(np.repeat(ids, s), blocks)],
                                    pregrasp_index="absolute", **extra)
             label = f"T1 {name} " + ("-C+C" if pair else column)
-            self._train(key, env, blocks * runs, run_dir, args, label, obs_seen=seen)
+            groups = {"-C": np.arange(runs), "C": np.arange(runs, 2 * runs)} if pair else None
+            self._train(key, env, blocks * runs, run_dir, args, label, obs_seen=seen, groups=groups)
         tr = self.trainings[key]
         t0 = time.perf_counter()
         if "eval" not in tr:   # one evaluation of the whole program: both columns of a pair
@@ -661,9 +684,8 @@ class Runner:
 
         a = self.a
         pair_key = ("multi-pair", name, train_noise)
-        # A pair trained for another table (II's -C/C are III's -C -N/C -N) is reused even where this table's
-        # partner column is not requested.
-        pair = pair_key in self.trainings or self.paired(table, column)
+        # The same decision in Table II and III (paired() looks at both), so III's -N columns reuse II's training.
+        pair = self.paired(table, column)
         key = pair_key if pair else ("multi", name, contacts, train_noise)
         if key not in self.trainings:
             runs = 2 * a.seeds if pair else a.seeds
@@ -673,9 +695,11 @@ class Runner:
             run_dir = self.out / "runs" / "multi" / f"{name}-{variant}-{a.preset}-E{a.num_envs}-S{a.seeds}-seed{a.seed}"
             extra = {"paired": ["-C"] * a.seeds + ["C"] * a.seeds} if pair else {}
             args = self._args_json(name, contacts or pair, train_noise, a.num_envs, runs, table="2/3", **extra)
-            label = f"T{table} {name} " + (f"{partner(table, column)}+{column}" if pair and contacts
-                                           else f"{column}+{partner(table, column)}" if pair else column)
-            self._train(key, env, runs, run_dir, args, label, obs_seen=contact_seen(a.seeds) if pair else None)
+            neg, posc = (partner(table, column), column) if contacts else (column, partner(table, column))
+            label = f"T{table} {name} " + (f"{neg}+{posc}" if pair else column)
+            groups = {neg: np.arange(a.seeds), posc: np.arange(a.seeds, 2 * a.seeds)} if pair else None
+            self._train(key, env, runs, run_dir, args, label, obs_seen=contact_seen(a.seeds) if pair else None,
+                        groups=groups)
         tr = self.trainings[key]
         test_noise = TEST_NOISE[table]
         t0 = time.perf_counter()
@@ -853,7 +877,8 @@ def markdown(result: dict, settings: dict) -> str:
             lines.append(f"  - {p['text']}")
     lines += ["", "A difference whose intervals overlap is 'not resolved'.", "",
               "## Trainings", "", "| training | runs | envs | iterations done / asked (this call) | wall s (all calls) | first iteration s "
-              "(compile) | s / iteration after | device |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+              "(compile) | s / iteration after | train success, last iteration | device |",
+              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |"]
     seen = set()
     for row in result["rows"].values():
         for c in cols:
@@ -863,7 +888,8 @@ def markdown(result: dict, settings: dict) -> str:
                 lines.append(f"| {tr['label']} (`{Path(tr['run_dir']).name}`) | {tr['num_runs']} | {tr['num_envs']} | "
                              f"{tr.get('iterations_done', '?')} / {tr['iterations']} ({tr['iterations_this_call']}) | "
                              f"{tr['wall_s']} ({tr.get('wall_s_all_calls')}) | "
-                             f"{tr['first_iteration_s']} | {_or_dash(tr['mean_iteration_s_after_first'])} | {tr['device']} |")
+                             f"{tr['first_iteration_s']} | {_or_dash(tr['mean_iteration_s_after_first'])} | "
+                             f"{_last_success(tr)} | {tr['device']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -993,6 +1019,16 @@ def _cell_from_dict(d: dict) -> Cell:
     return Cell(d["column"], k=int(d["k"]), n=int(d["n"]), per_seed=[tuple(x) for x in d["per_seed"]],
                 paper=d.get("paper_pct"), note=d.get("note", ""), skipped=bool(d.get("skipped", False)),
                 detail={k: v for k, v in d.items() if k not in base})
+
+
+def _last_success(tr: dict) -> str:
+    """A training's last train success rate (stochastic policy), per column of a pair: '-C 0.104, C 0.098'."""
+    curves = tr.get("train_success")
+    if not curves:
+        return _or_dash(tr.get("final_train_success"))
+    if list(curves) == ["all"]:
+        return f"{curves['all'][-1]:.3f}"
+    return ", ".join(f"{c} {v[-1]:.3f}" for c, v in curves.items())
 
 
 def _or_dash(x) -> str:

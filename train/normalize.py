@@ -8,7 +8,8 @@ variance to cancellation.
 
 ``seen`` zeroes chosen dimensions after normalisation: a policy (and its value function) whose ``seen`` is 0 on
 the contact forces is a no-contacts policy. Its first-layer weights on those inputs get no gradient and, under
-the orthogonal init, the rest are distributed as a network built without them, so K policies that differ in what
+the orthogonal init of a first layer at least as wide as the observation (its rows orthonormal; train.trpo
+checks the width), the rest are distributed as a network built without them, so K policies that differ in what
 they observe can be trained as runs of one compiled program (train.experiments pairs -C with C this way).
 """
 
@@ -66,4 +67,6 @@ def update(stats: Normaliser, x: jax.Array) -> Normaliser:
 def normalise(stats: Normaliser, x: jax.Array) -> jax.Array:
     """(x - mean) / std, clipped to +-clip, the unseen dimensions zeroed. x: [..., D] -> [..., D]."""
     std = jnp.sqrt(jnp.maximum(stats.var, stats.var_floor))
-    return jnp.clip((x - stats.mean) / std, -stats.clip, stats.clip) * stats.seen
+    z = jnp.clip((x - stats.mean) / std, -stats.clip, stats.clip)
+    # where, not a product: an unseen input's statistics may overflow (inf - inf) or be NaN, and NaN * 0 is NaN.
+    return jnp.where(stats.seen > 0, z, 0.0)

@@ -191,6 +191,12 @@ def init_state(env: Any, config: TRPOConfig, num_runs: int = 1, seed: int = 0, o
     """
     envs_per_run(env, num_runs)
     seen = check_obs_seen(obs_seen, num_runs, env.observation_size)
+    narrow = min(config.policy_hidden[0], config.value_hidden[0])
+    if (seen == 0).any() and narrow < env.observation_size:
+        # A [D, H] orthogonal kernel has orthonormal rows only if H >= D; then any subset of rows is distributed as
+        # a smaller network's, which is what makes a run that sees less equal a network built without the inputs.
+        raise ValueError(f"obs_seen with unseen inputs needs first hidden layers >= {env.observation_size} wide, "
+                         f"got {narrow}")
     # One compiled init called K times, not a vmapped one: the orthogonal init's QR compiles for seconds, and a
     # vmapped version would compile again for every K.
     runs = [_init_run(env.observation_size, env.action_size, config, jnp.uint32(seed + k), jnp.asarray(seen[k]))
@@ -597,8 +603,8 @@ def _meta(env: Any, config: TRPOConfig, num_runs: int, seed: int, obs_seen: Any 
         "action_size": env.action_size,
         "episode_length": env.episode_length,
     }
-    if obs_seen is not None:      # only then: checkpoints of runs that see everything keep their old meta
-        seen = check_obs_seen(obs_seen, num_runs, env.observation_size)
+    seen = check_obs_seen(obs_seen, num_runs, env.observation_size)
+    if (seen == 0).any():      # only then: checkpoints of runs that see everything keep their old meta
         meta["obs_unseen"] = [np.flatnonzero(row == 0).tolist() for row in seen]
     return meta
 
