@@ -157,14 +157,16 @@ def partner(table: int, column: str) -> str:
     return next(c for c, v in LEARNED[table].items() if v == (not contacts, noise))
 
 
-def contact_seen(num_runs_each: int) -> np.ndarray:
-    """obs_seen [2S, 44] of a pair: runs 0..S-1 (-C) see the 17 state dimensions only, runs S..2S-1 (C) all."""
+def pair_layout(n: int) -> tuple[np.ndarray, dict[str, np.ndarray], list[str]]:
+    """A -C / C pair of n runs each: (obs_seen [2n, 44], column -> run indices, column of every run).
+
+    Runs 0..n-1 are -C and see the 17 state dimensions only; runs n..2n-1 are C and see all 44.
+    """
     from mjx_grasp import env as env_lib
 
-    d = env_lib.STATE_SIZE + env_lib.CONTACT_SIZE
-    seen = np.ones((2 * num_runs_each, d), np.float32)
-    seen[:num_runs_each, env_lib.STATE_SIZE:] = 0.0
-    return seen
+    seen = np.ones((2 * n, env_lib.STATE_SIZE + env_lib.CONTACT_SIZE), np.float32)
+    seen[:n, env_lib.STATE_SIZE:] = 0.0
+    return seen, {"-C": np.arange(n), "C": np.arange(n, 2 * n)}, ["-C"] * n + ["C"] * n
 
 
 # ---------------------------------------------------------------------------------------------- settings
@@ -655,13 +657,12 @@ class Runner:
             variant = "pair" if pair else _variant_name(contacts, False)
             run_dir = (self.out / "runs" / "single"
                        / f"{name}-{variant}-{a.preset}-{a.table1_split}-P{p}xM{m}-S{s}-seed{a.seed}")
-            seen = np.repeat(contact_seen(1), runs, axis=0) if pair else None
-            extra = {"paired": ["-C"] * runs + ["C"] * runs} if pair else {}
+            seen, groups, run_columns = pair_layout(runs) if pair else (None, None, None)
+            extra = {"paired": run_columns} if pair else {}
             args = self._args_json(name, contacts or pair, False, m, blocks * runs, table=1,
                                    run_pregrasp=[int(i) for i in np.tile(np.repeat(ids, s), blocks)],
                                    pregrasp_index="absolute", **extra)
             label = f"T1 {name} " + ("-C+C" if pair else column)
-            groups = {"-C": np.arange(runs), "C": np.arange(runs, 2 * runs)} if pair else None
             self._train(key, env, blocks * runs, run_dir, args, label, obs_seen=seen, groups=groups)
         tr = self.trainings[key]
         t0 = time.perf_counter()
@@ -693,13 +694,14 @@ class Runner:
                            pregrasps=[self.pset(name)], num_envs=a.num_envs * runs)
             variant = ("pair" + ("-N" if train_noise else "")) if pair else _variant_name(contacts, train_noise)
             run_dir = self.out / "runs" / "multi" / f"{name}-{variant}-{a.preset}-E{a.num_envs}-S{a.seeds}-seed{a.seed}"
-            extra = {"paired": ["-C"] * a.seeds + ["C"] * a.seeds} if pair else {}
+            seen, groups, run_columns = pair_layout(a.seeds) if pair else (None, None, None)
+            extra = {"paired": run_columns} if pair else {}
             args = self._args_json(name, contacts or pair, train_noise, a.num_envs, runs, table="2/3", **extra)
             neg, posc = (partner(table, column), column) if contacts else (column, partner(table, column))
             label = f"T{table} {name} " + (f"{neg}+{posc}" if pair else column)
-            groups = {neg: np.arange(a.seeds), posc: np.arange(a.seeds, 2 * a.seeds)} if pair else None
-            self._train(key, env, runs, run_dir, args, label, obs_seen=contact_seen(a.seeds) if pair else None,
-                        groups=groups)
+            if pair:   # this table's column names (Table III: "-C N", "C N")
+                groups = {neg: groups["-C"], posc: groups["C"]}
+            self._train(key, env, runs, run_dir, args, label, obs_seen=seen, groups=groups)
         tr = self.trainings[key]
         test_noise = TEST_NOISE[table]
         t0 = time.perf_counter()
