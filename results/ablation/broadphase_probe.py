@@ -30,28 +30,16 @@ for key, pairs in groups.items():
     g = np.array([(a, b) for a, b, _ in pairs])
     sd = np.linalg.norm(xpos[:, :, g[:, 1]] - xpos[:, :, g[:, 0]], axis=-1) - (rb[g[:, 0]] + rb[g[:, 1]])  # [T,n,P]
     within = (sd <= 0).sum(-1)
-    # contacts of this group's pairs with dist < 0 (in contact), counted per pair
-    gs = {tuple(x) for x in g}
-    cg = cgeom[0, 0]
-    mask = np.array([tuple(x) in gs for x in cg])
-    incontact_pairs = np.zeros(within.shape, int)
-    if mask.any():
-        slot_pairs = cg[mask]
-        d_ = dist[:, :, mask] < 0
-        uniq, inv = np.unique(slot_pairs, axis=0, return_inverse=True)
-        per_pair = np.zeros(d_.shape[:2] + (len(uniq),), bool)
-        for j in range(len(uniq)):
-            per_pair[..., j] = d_[..., inv.ravel() == j].any(-1)
-        incontact_pairs = per_pair.sum(-1)
-        # rank of each touching pair by sphere distance: would top-k keep it?
-    order = np.argsort(np.argsort(sd, axis=-1), axis=-1)   # rank of each pair [T,n,P]
-    worst_rank = -1
-    if mask.any():
-        pair_index = {tuple(x): i for i, x in enumerate(g)}
-        for j, up in enumerate(uniq):
-            hit = per_pair[..., j]
-            if hit.any():
-                worst_rank = max(worst_rank, int(order[..., pair_index[tuple(up)]][hit].max()))
+    # Per pair of this group, at each step: touching (any of its contact slots with dist < 0), and its rank by
+    # sphere distance (what MJX's top-k keeps): would a cull to k pairs keep every touching pair?
+    pair_index = {tuple(x): i for i, x in enumerate(g)}
+    slot_pair = np.array([pair_index.get(tuple(x), -1) for x in cgeom[0, 0]])   # [C], -1: another group's
+    touching = np.zeros(sd.shape, bool)                                          # [T, n, P]
+    for i in np.unique(slot_pair[slot_pair >= 0]):
+        touching[..., i] = (dist[..., slot_pair == i] < 0).any(-1)
+    rank = np.argsort(np.argsort(sd, axis=-1), axis=-1)                         # [T, n, P]
+    incontact_pairs = touching.sum(-1)
+    worst_rank = int(rank[touching].max()) if touching.any() else -1
     print(f"  {[int(t) for t in key.types]} data {key.data_ids} pairs {len(g)}: "
           f"sphere-overlap max {within.max()} p99 {np.percentile(within, 99):.0f} mean {within.mean():.1f}; "
           f"in contact max {incontact_pairs.max()}; worst sphere-rank of a touching pair {worst_rank}")
