@@ -6,6 +6,7 @@
 #   bash benchmarks/gpu_session.sh table2      # issue 6: Table II at the GPU size the budget allows
 #   bash benchmarks/gpu_session.sh table2all [ENVS] [TRAIN_S]   # issue 6: Table II, all five objects, one call
 #   bash benchmarks/gpu_session.sh trainspeed [ENVS] [ITERS]     # issue 7: a paper-preset iteration's split
+#   bash benchmarks/gpu_session.sh cull          # issue 7: the tight broad phase on tape + donut (K=32: another K), profile
 # On the lent machine, with .whl carried (see README). Logs and JSON go to $OUT, packed into $OUT/session.tgz.
 set -o pipefail
 # SKIP_SETUP=1 (with the venv active, no GPU) runs a stage on this machine, e.g. the CPU smoke run of table2all:
@@ -91,11 +92,23 @@ speed)
   timeout 70 python3 benchmarks/throughput.py --objects drill --batch-sizes 131072 --steps 20 --repeats 2 \
     --no-c --out $OUT/throughput_batch.json 2>&1 | w throughput_batch.log
   ;;
+cull)
+  # Issue 7's lever of the seventh session: broadphase.py's tight cull (SceneConfig.max_pairs) on the two objects
+  # with large collision groups (tape 108 pairs, donut 90), the full scene rerun beside it as the baseline; then
+  # the profile (stage split) of the raw step for the tape and the drill, with and without the cull.
+  # (2026-12-14: K=32 for both; the default since is the validated K of each object, K=-1.)
+  timeout 300 python3 benchmarks/throughput.py --objects tape donut --batch-sizes 65536 --steps 20 --repeats 2 \
+    --no-c --max-pairs 0 --out $OUT/throughput_full.json 2>&1 | w throughput_full.log
+  timeout 200 python3 benchmarks/throughput.py --objects tape donut --batch-sizes 65536 --steps 20 --repeats 2 \
+    --no-c --max-pairs ${K:--1} --out $OUT/throughput_cull.json 2>&1 | w throughput_cull.log
+  timeout $((570 - SECONDS)) python3 benchmarks/physics_ablation.py --objects tape drill --batch 32768 --steps 20 \
+    --repeats 3 --variants allpairs stages --out $OUT/ablation.json 2>&1 | w ablation.log
+  ;;
 trainspeed)
   # Issue 7's training targets: one paper-preset TRPO iteration of the drill split into rollout / preparation /
   # policy update / value fit, compile times, then a short training towards a train success rate.
   timeout ${LIMIT:-540} python3 benchmarks/train_speed.py --objects drill --preset paper --num-envs ${2:-4096} \
-    --repeats 2 --iterations ${3:-10} --target 0.5 --out $OUT/train_speed.json 2>&1 | w train_speed.log
+    --repeats ${REPEATS:-2} --iterations ${3:-10} --target 0.5 --out $OUT/train_speed.json 2>&1 | w train_speed.log
   ;;
 baselines)
   # One process per object, concurrently: their compiles (host CPU) overlap the others' GPU time.

@@ -12,6 +12,11 @@ stored pre-grasps with a constant closing torque, timed for named variants of th
   with ``iter<N>_ls<M>``;
 - ``meshcopies``: ``SceneConfig(share_meshes=False)``, every mesh piece its own mesh asset, as before the
   lever of 2026-12-13 (the same surfaces; MJX then runs one collision group per mesh: the tape's 24 instead of 2);
+- ``allpairs``: ``SceneConfig(max_pairs=0)``, every candidate pair collided (``default`` culls the objects in
+  ``scene.VALIDATED_MAX_PAIRS``);
+- ``cull<K>``: ``SceneConfig(max_pairs=K)``, at most K pairs of each collision group collided, the closest by
+  broadphase.py's segment-aware bound (exact while no pair that may touch is left out; the rows report the
+  largest such overflow seen at the end of a timed call);
 - stages of the default step: ``collision`` (kinematics + collision), ``position`` (``mjx.fwd_position``: also
   inertia, factorisation, constraint rows), so the solver's share is ``step - position``.
 
@@ -41,7 +46,7 @@ from mujoco import mjx
 
 from throughput import device_description, write_results  # benchmarks/ is on sys.path (script dir or tests)
 
-from mjx_grasp import OBJECTS, env as env_lib, hand as hand_lib, objects as objects_lib, scene as scene_lib
+from mjx_grasp import OBJECTS, broadphase, env as env_lib, hand as hand_lib, objects as objects_lib, scene as scene_lib
 
 CLOSING = np.array([0.6, 0.6, 0.6, 0.0], np.float32)
 
@@ -57,6 +62,10 @@ def _variant(name: str) -> tuple[scene_lib.SceneConfig, bool]:
         return dataclasses.replace(cfg, palm_collision="plane"), False
     if name == "meshcopies":
         return dataclasses.replace(cfg, share_meshes=False), False
+    if name == "allpairs":
+        return dataclasses.replace(cfg, max_pairs=0), False
+    if m := re.fullmatch(r"cull(\d+)", name):
+        return dataclasses.replace(cfg, max_pairs=int(m[1])), False
     m = re.fullmatch(r"iter(\d+)_ls(\d+)(_nopalm|_palmplane)?", name)
     if not m:
         raise ValueError(f"unknown variant {name!r}")
@@ -79,7 +88,7 @@ def _initial(name: str, mjm: mujoco.MjModel, batch: int) -> tuple[mjx.Model, mjx
     qpos = jax.jit(env.reset)(jax.random.PRNGKey(0)).pipeline_state[0].qpos
     m = mjx.put_model(mjm)
     template = mjx.make_data(m)
-    d = jax.jit(jax.vmap(lambda q: mjx.forward(m, template.replace(qpos=q, ctrl=jnp.asarray(CLOSING)))))(qpos)
+    d = jax.jit(jax.vmap(lambda q: broadphase.forward(m, template.replace(qpos=q, ctrl=jnp.asarray(CLOSING)))))(qpos)
     return m, jax.block_until_ready(d)
 
 
@@ -98,24 +107,28 @@ def _time(fn, d, steps: int, repeats: int) -> tuple[float, float]:
         times.append(time.perf_counter() - t0)
     if not bool(jnp.all(jnp.isfinite(out.qpos))):
         print("  (some scenes went non-finite)", flush=True)
-    return statistics.median(times), compile_s
+    return statistics.median(times), compile_s, out
 
 
 def bench(name: str, variant: str, batch: int, steps: int, repeats: int) -> list[dict]:
     cfg, drop_palm = _variant(variant)
     mjm = _model(name, cfg, drop_palm)
     m, d = _initial(name, mjm, batch)
-    stages = {"step": lambda x: mjx.step(m, x)}
+    stages = {"step": lambda x: broadphase.step(m, x)}
     if variant == "stages":
+        # broadphase.collision is MJX's driver (tests/test_broadphase.py), with its cull where the scene has one
         stages = {
-            "collision": lambda x: mjx.collision(m, mjx.kinematics(m, x)),
+            "collision": lambda x: broadphase.collision(m, mjx.kinematics(m, x)),
             "position": lambda x: mjx.fwd_position(m, x),
             "step": lambda x: mjx.step(m, x),
         }
     rows = []
     for stage, f in stages.items():
-        t, c = _time(jax.vmap(f), d, steps, repeats)
-        rows.append({"object": name, "variant": variant, "stage": stage, "batch": batch, "contact_slots": int(d._impl.contact.dist.shape[-1]),
+        with broadphase.tight_broadphase():   # traced inside: mjx.fwd_position / mjx.step use the same driver
+            t, c, out = _time(jax.vmap(f), d, steps, repeats)
+        over = int(jax.jit(jax.vmap(lambda x: broadphase.overflow(m, x)))(out).max())
+        rows.append({"object": name, "variant": variant, "stage": stage, "batch": batch, "overflow": over,
+                     "contact_slots": int(d._impl.contact.dist.shape[-1]),
                      "per_s": batch * steps / t, "ms_per_batch_step": 1e3 * t / steps, "compile_s": c,
                      "solver_iterations": cfg.solver_iterations, "ls_iterations": cfg.ls_iterations})
         print(_row(rows[-1]), flush=True)
@@ -124,11 +137,11 @@ def bench(name: str, variant: str, batch: int, steps: int, repeats: int) -> list
 
 def _row(r: dict) -> str:
     return (f"| {r['object']} | {r['variant']} | {r['stage']} | {r['batch']:,} | {r['contact_slots']} | "
-            f"{r['per_s']:,.0f} | {r['ms_per_batch_step']:.2f} | {r['compile_s']:.1f} |")
+            f"{r['per_s']:,.0f} | {r['ms_per_batch_step']:.2f} | {r['compile_s']:.1f} | {r['overflow']} |")
 
 
-HEAD = ("| object | variant | stage | batch | contact slots | calls/s (scene-steps) | ms per batch step | compile s |\n"
-        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |")
+HEAD = ("| object | variant | stage | batch | contact slots | calls/s (scene-steps) | ms per batch step | compile s | overflow |\n"
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

@@ -30,7 +30,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from mjx_grasp import OBJECTS, env as env_lib, objects as objects_lib, pregrasps as pregrasps_lib
+from mjx_grasp import OBJECTS, broadphase, env as env_lib, objects as objects_lib, pregrasps as pregrasps_lib
 
 
 def device_description() -> str:
@@ -89,12 +89,15 @@ def bench_mjx(name: str, batch: int, contacts: bool, steps: int, repeats: int, o
         raise RuntimeError(f"non-finite rewards in the benchmark of {name} at batch {batch}")
     t = statistics.median(times)
     sps = batch * steps / t
+    k = broadphase.max_pairs(env.scenes[0].mj_model)
     return {
-        "engine": "mjx", "object": name, "batch": batch, "contacts": contacts,
+        "engine": "mjx" if k < 1 else f"mjx, max_pairs {k}", "object": name, "batch": batch, "contacts": contacts,
         "env_steps_per_s": sps, "physics_steps_per_s": sps * env.cfg.substeps,
         "compile_s": compile_s, "peak_mem_bytes": peak_memory_bytes(),
         "program_mem_bytes": program_memory_bytes(compiled),
         "unstable_frac": float(np.asarray(state.metrics["unstable"]).mean()),
+        "broadphase_overflow_frac": float(np.asarray(state.metrics["broadphase_overflow"]).mean()),
+        "max_pairs": k,
         "substeps": env.cfg.substeps, "solver_iterations": env.cfg.scene.solver_iterations,
         "ls_iterations": env.cfg.scene.ls_iterations,
     }
@@ -138,7 +141,10 @@ def bench_c(name: str, batch: int, steps: int, nthread: int, overrides: dict) ->
 
 def table(rows: list[dict]) -> str:
     lines = ["| engine | object | batch | contacts obs | env-steps/s | physics steps/s | compile s | program MiB "
-             "| process peak MiB |", "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |"]
+             "| process peak MiB | broad-phase overflow % |", "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+
+    def pct(x: float | None) -> str:
+        return "-" if x is None else f"{100 * x:.2f}"
 
     def mib(b: int | None) -> str:
         return "-" if b is None else f"{b / 2**20:,.1f}" if b < 10 * 2**20 else f"{b / 2**20:,.0f}"
@@ -146,7 +152,8 @@ def table(rows: list[dict]) -> str:
     for r in rows:
         lines.append(f"| {r['engine']} | {r['object']} | {r['batch']:,} | {'yes' if r['contacts'] else 'no'} | "
                      f"{r['env_steps_per_s']:,.0f} | {r['physics_steps_per_s']:,.0f} | {r['compile_s']:.1f} | "
-                     f"{mib(r.get('program_mem_bytes'))} | {mib(r['peak_mem_bytes'])} |")
+                     f"{mib(r.get('program_mem_bytes'))} | {mib(r['peak_mem_bytes'])} | "
+                     f"{pct(r.get('broadphase_overflow_frac'))} |")
     return "\n".join(lines)
 
 
@@ -164,6 +171,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--solver-iterations", type=int, default=None)
     p.add_argument("--ls-iterations", type=int, default=None)
     p.add_argument("--timestep", type=float, default=None, help="physics step, s (substeps = 10 ms / timestep)")
+    p.add_argument("--max-pairs", type=int, default=None,
+                   help="SceneConfig.max_pairs: MJX broad-phase cull (mjx_grasp/broadphase.py): 0 every pair, "
+                        "-1 (default) the object's validated value")
     p.add_argument("--tiny", action="store_true", help="CPU smoke size")
     p.add_argument("--out", default=None, help="JSON output path")
     a = p.parse_args(argv)
@@ -177,6 +187,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         overrides["scene_ls_iterations"] = a.ls_iterations
     if a.timestep is not None:
         overrides["scene_timestep"] = a.timestep
+    if a.max_pairs is not None:
+        overrides["scene_max_pairs"] = a.max_pairs
     variants = {"yes": [True], "no": [False], "both": [True, False]}[a.contacts]
     header = (f"device: {device_description()} | host: {platform.node()} {os.cpu_count()} cores | "
               f"jax {jax.__version__} | mujoco {mujoco.__version__} | python {sys.version.split()[0]}")

@@ -32,6 +32,8 @@ reward terms and metrics of that step are taken right after the policy's control
 Failure handling: a scene whose physics returns a non-finite state, or joint/object speeds above
 ``max_speed``, is rolled back to its last good state, frozen there for the rest of the episode, flagged in
 ``metrics["unstable"]``, gets zero reward from then on and fails the drop test. Other scenes are unaffected.
+With a broad-phase cull (``SceneConfig.max_pairs``, broadphase.py), ``metrics["broadphase_overflow"]`` flags
+each scene and control step in which the cull left out a pair that may touch (the step was then not exact).
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ import numpy as np
 from brax.envs.base import State
 from mujoco import mjx
 
+from mjx_grasp import broadphase
 from mjx_grasp import contacts as contacts_lib
 from mjx_grasp import noise as noise_lib
 from mjx_grasp import objects as objects_lib
@@ -261,7 +264,7 @@ class GraspEnv:
                                             self._split(state.info["unstable"]), self._split(state.info["up"]))
         ]
         datas = tuple(r[0] for r in results)
-        unstable, worst, q = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[r[1:] for r in results])
+        unstable, worst, q, over = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[r[1:] for r in results])
         drop_success = last & (worst <= cfg.drop_radius) & ~unstable
 
         rng, k_obs = jax.random.split(state.info["rng"])
@@ -277,6 +280,9 @@ class GraspEnv:
             "unstable": unstable.astype(jnp.float32),
             "n_contact": q["grasp"].n_contact.astype(jnp.float32),
             "tip_distance": q["grasp"].tip_distance,
+            # 1: some physics step of this control step (drop test included) left out a pair that may touch
+            # (SceneConfig.max_pairs too small for the scene's state); always 0 without a cull.
+            "broadphase_overflow": over.astype(jnp.float32),
         }
         info = {
             **state.info,
@@ -297,31 +303,31 @@ class GraspEnv:
         Control step 0 is the policy's (no external force); steps 1..D push the object up, D+1..2D down
         (``drop_force`` N along ``up [b, 3]``). A scene that explodes is rolled back and frozen.
         Returns ``(data, unstable [b], worst [b] m: max COM excursion during the drop test, quantities after
-        step 0)``.
+        step 0, broad-phase overflow [b] bool)``.
         """
         cfg = self.cfg
         q0 = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(lambda x: self._scene_quantities(s, x), d))
 
         def body(i, carry):
-            d, bad, worst, q = carry
+            d, bad, worst, q, over = carry
             sign = jnp.where(i <= cfg.drop_steps, 1.0, -1.0)
             force = jnp.where(i == 0, 0.0, sign * cfg.drop_force) * up
-            d1 = self._physics(s, d, ctrl, force, cfg.substeps)
+            d1, over1 = self._physics(s, d, ctrl, force, cfg.substeps)
+            over = over | (over1 & ~bad)
             bad = bad | self._exploded(d1)
             d = _select(bad, d, d1)
             q = jax.lax.cond(i == 0, lambda: self._scene_quantities(s, d), lambda: q)
             dist = jnp.linalg.norm(self._object_pos(s, d) - q["obj_pos"], axis=-1)
             worst = jnp.where(i > 0, jnp.maximum(worst, dist), worst)
-            return d, bad, worst, q
+            return d, bad, worst, q, over
 
-        carry = (d, unstable, jnp.zeros(self.sub_batch), q0)
-        d, bad, worst, q = jax.lax.fori_loop(0, n_ctrl, body, carry)
-        return d, bad, worst, q
+        carry = (d, unstable, jnp.zeros(self.sub_batch), q0, jnp.zeros(self.sub_batch, bool))
+        return jax.lax.fori_loop(0, n_ctrl, body, carry)
 
     @staticmethod
     def metric_names() -> tuple[str, ...]:
         return tuple(f"reward/{k}" for k in reward_lib.TERMS) + (
-            "success", "drop_displacement", "unstable", "n_contact", "tip_distance")
+            "success", "drop_displacement", "unstable", "n_contact", "tip_distance", "broadphase_overflow")
 
     # -- internals --------------------------------------------------------------------------------------------
     def _split(self, x: jax.Array) -> list[jax.Array]:
@@ -334,14 +340,27 @@ class GraspEnv:
         qpos = qpos.at[s.idx.object_qpos:s.idx.object_qpos + 3].set(s.obj_pos[i])
         qpos = qpos.at[s.idx.object_qpos + 3:s.idx.object_qpos + 7].set(s.obj_quat[i])
         d = s.template.replace(qpos=qpos, qvel=jnp.zeros_like(s.template.qvel))
-        return mjx.forward(s.model, d)
+        return broadphase.forward(s.model, d)
 
-    def _physics(self, s: _ObjectScene, d: mjx.Data, ctrl: jax.Array, force: jax.Array, n: int) -> mjx.Data:
-        """``n`` physics steps of a sub-batch with ``ctrl [b, 4]`` and a force ``[b, 3]`` N on the object's COM."""
+    def _physics(self, s: _ObjectScene, d: mjx.Data, ctrl: jax.Array, force: jax.Array,
+                 n: int) -> tuple[mjx.Data, jax.Array]:
+        """``n`` physics steps of a sub-batch with ``ctrl [b, 4]`` and a force ``[b, 3]`` N on the object's COM.
+
+        Returns the data and ``[b]`` bool: the broad phase left out a pair that may touch in some step (never
+        without ``SceneConfig.max_pairs``)."""
         xfrc = jnp.zeros_like(d.xfrc_applied).at[:, s.idx.object_body, :3].set(force)
         d = d.replace(ctrl=ctrl, xfrc_applied=xfrc)
-        step = jax.vmap(mjx.step, in_axes=(None, 0))
-        return jax.lax.fori_loop(0, n, lambda _, x: step(s.model, x), d)
+        step = jax.vmap(broadphase.step, in_axes=(None, 0))
+        over = jnp.zeros(d.qpos.shape[0], bool)
+        if broadphase.max_pairs(s.mj_model) < 0:
+            return jax.lax.fori_loop(0, n, lambda _, x: step(s.model, x), d), over
+        count = jax.vmap(broadphase.overflow, in_axes=(None, 0))
+
+        def body(_, carry):
+            x, over = carry
+            x = step(s.model, x)
+            return x, over | (count(s.model, x) > 0)
+        return jax.lax.fori_loop(0, n, body, (d, over))
 
     def _exploded(self, d: mjx.Data) -> jax.Array:
         finite = jnp.all(jnp.isfinite(d.qpos), axis=-1) & jnp.all(jnp.isfinite(d.qvel), axis=-1)

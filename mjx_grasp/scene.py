@@ -52,6 +52,25 @@ class SceneConfig:
     palm_collision: str = "box"
     # Congruent mesh pieces share one mesh asset (`objects.mjcf`): same surfaces, fewer MJX collision groups.
     share_meshes: bool = True
+    # MJX broad phase (broadphase.py): collide at most this many pairs of each collision group, the closest by a
+    # segment-aware distance bound; 0 collides every pair; -1 takes the object's value in VALIDATED_MAX_PAIRS
+    # (every pair for objects not in it). Exact while the env's metrics["broadphase_overflow"] stays 0.
+    max_pairs: int = -1
+
+
+# Broad-phase cull (SceneConfig.max_pairs) of the objects with large collision groups, where it was measured
+# to change no outcome: benchmarks/cull_fidelity.py over every test pre-grasp, and the H100 speed-up, in
+# benchmarks/RESULTS.md (2026-12-14, seventh session). The donut's largest group has 90 pairs, the tape's 108;
+# the other objects' groups have at most 19 pairs, which no useful K would cut.
+# The tape's 32 left out a pair that may touch in 1.3-2.7 % of its paper-length episodes; 48 in none of 150.
+VALIDATED_MAX_PAIRS: dict[str, int] = {"donut": 32, "tape": 48}
+
+
+def max_pairs(name: str, cfg: SceneConfig) -> int:
+    """The cull (pairs a collision group; 0: every pair) that ``cfg`` gives object ``name``'s scene."""
+    if cfg.max_pairs < -1:
+        raise ValueError(f"max_pairs must be -1 (validated per object), 0 (every pair) or K > 0, got {cfg.max_pairs}")
+    return VALIDATED_MAX_PAIRS.get(name, 0) if cfg.max_pairs == -1 else cfg.max_pairs
 
 
 def scene_xml(obj: "objects_lib.ObjectModel", cfg: SceneConfig = SceneConfig(),
@@ -76,12 +95,15 @@ def scene_xml(obj: "objects_lib.ObjectModel", cfg: SceneConfig = SceneConfig(),
         for g in targets
     )
     flag = '<flag eulerdamp="disable"/>' if not cfg.eulerdamp else ""
+    k = max_pairs(obj.name, cfg)
+    custom = f'<custom><numeric name="max_geom_pairs" data="{k}"/></custom>' if k else ""
     return f"""<mujoco model="barrett_{obj.name}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{cfg.timestep:.6g}" gravity="0 0 0" iterations="{cfg.solver_iterations}"
           ls_iterations="{cfg.ls_iterations}" solver="{cfg.solver}" integrator="{cfg.integrator}" cone="{cfg.cone}">
     {flag}
   </option>
+  {custom}
   <default>{h.default}</default>
   <asset>{asset_xml}</asset>
   <worldbody>{hand_body}

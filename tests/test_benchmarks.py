@@ -9,6 +9,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
+import cull_fidelity  # noqa: E402
 import physics_ablation  # noqa: E402
 import scaling  # noqa: E402
 import solver_fidelity  # noqa: E402
@@ -21,7 +22,7 @@ def test_throughput_tiny(tmp_path, capsys):
     out = tmp_path / "t.json"
     rows = throughput.main(["--tiny", "--objects", "donut", "--out", str(out)])
     engines = {r["engine"] for r in rows}
-    assert "mjx" in engines and any(e.startswith("c-rollout") for e in engines)
+    assert any(e.startswith("mjx") for e in engines) and any(e.startswith("c-rollout") for e in engines)
     assert all(r["env_steps_per_s"] > 0 and r["physics_steps_per_s"] == pytest.approx(5 * r["env_steps_per_s"])
                for r in rows)
     saved = json.loads(out.read_text())
@@ -63,8 +64,17 @@ def test_physics_ablation_tiny(tmp_path):
     with pytest.raises(ValueError, match="unknown variant"):
         physics_ablation._variant("fast")
     assert physics_ablation._variant("meshcopies")[0].share_meshes is False
+    assert physics_ablation._variant("cull24")[0].max_pairs == 24
+    assert r["overflow"] >= 0 and physics_ablation._variant("allpairs")[0].max_pairs == 0
     cfg, drop = physics_ablation._variant("iter2_ls4_palmplane")
     assert (cfg.solver_iterations, cfg.ls_iterations, cfg.palm_collision, drop) == (2, 4, "plane", False)
+
+
+@pytest.mark.slow
+def test_cull_fidelity_tiny(tmp_path):
+    (r,) = cull_fidelity.main(["--tiny", "--out", str(tmp_path / "c.json")])
+    assert r["n"] == 2 and 0.0 <= r["agree"] <= 1.0 and 0.0 <= r["overflow"] <= 1.0
+    assert json.loads((tmp_path / "c.json").read_text())["rows"][0]["object"] == "donut"
 
 
 def test_solver_fidelity_tiny(tmp_path):

@@ -70,6 +70,7 @@ def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
     (["--preset", "huge"], "unknown --preset"),
     (["--objects", "donut", "drill", "--num-envs", "3"], "multiple of the number of objects"),
     (["--objects", "donut", "drill", "--num-runs", "2"], "--num-runs > 1 needs a single object"),
+    (["--max-pairs", "-2"], "--max-pairs must be -1"),
 ])
 def test_bad_flags_fail_fast(argv, message, capsys):
     with pytest.raises(SystemExit) as e:

@@ -50,6 +50,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--max-kl", type=float, default=None, help="override TRPO's max_kl")
     p.add_argument("--num-runs", type=int, default=1, help="independent runs (seeds seed..seed+K-1) trained at once")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-pairs", type=int, default=-1,
+                   help="broad-phase cull, pairs a collision group (mjx_grasp/broadphase.py): -1 each object's "
+                        "validated value (donut 32, tape 48, others every pair), 0 every pair")
     p.add_argument("--out", default=None, help="output directory (default runs/<objects>-<variant>-<time>)")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR (its settings)")
     p.add_argument("--checkpoint-every", type=int, default=10)
@@ -103,6 +106,8 @@ def _resolve(a: argparse.Namespace, p: argparse.ArgumentParser) -> argparse.Name
     check_common(a, p)
     if a.eval_max < 0:
         p.error("--eval-max must be >= 0")
+    if a.max_pairs < -1:
+        p.error("--max-pairs must be -1 (each object's validated value), 0 (every pair) or K >= 1")
     for name in ("num_envs", "iterations", "num_runs", "checkpoint_every", "iterations_per_call"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
@@ -197,8 +202,9 @@ def run(a: argparse.Namespace) -> dict:
     config = trpo.PRESETS[a.trpo_preset]
     if a.max_kl is not None:
         config = dataclasses.replace(config, max_kl=a.max_kl)
+    max_pairs = a.max_pairs   # runs older than the flag resume with the default (-1)
     env = make_env(tuple(a.objects), contacts=a.contacts, pose_noise=a.noise, preset=a.preset,
-                   num_envs=a.num_envs * a.num_runs)
+                   num_envs=a.num_envs * a.num_runs, scene_max_pairs=max_pairs)
     device = jax.devices()[0]
     print(f"{'+'.join(a.objects)} | contacts={a.contacts} noise={a.noise} | preset {a.preset}: "
           f"T={env.episode_length}, {a.num_runs} run(s) x {a.num_envs} envs | {a.iterations} iterations | "
@@ -225,6 +231,8 @@ def run(a: argparse.Namespace) -> dict:
             w.writerow(row)
         post = {"success": f"{row.get('success', float('nan')):.3f}", "return": f"{row['episode_return']:.2f}",
                 "kl": f"{row['kl']:.1e}", "s/it": f"{dt:.2f}"}
+        if row.get("env/broadphase_overflow/mean", 0.0) > 0:   # the broad-phase cull was not exact somewhere
+            post["broadphase_overflow"] = f"{row['env/broadphase_overflow/mean']:.1e}"
         if bar is not None:
             if bar.n == 0 and i > 0:
                 bar.update(i)
@@ -236,7 +244,7 @@ def run(a: argparse.Namespace) -> dict:
     eval_env = eval_ids = None
     if a.eval:
         eval_env, eval_ids = evaluation.split_env(a.objects, "test", a.contacts, a.noise, a.preset,
-                                                  max_per_object=a.eval_max or None)
+                                                  max_per_object=a.eval_max or None, scene_max_pairs=max_pairs)
 
     def evaluate(state: "trpo.TrainState") -> list[dict]:
         results = []

@@ -19,13 +19,50 @@ def run(rng):
         rnd = jax.random.uniform(k, (n - half, 4), minval=-1, maxval=1)
         s = env.step(s, jnp.concatenate([ct_act, rnd]))
         d = s.pipeline_state[0]
-        return s, (d.geom_xpos, d._impl.contact.dist, d._impl.contact.geom)
+        return s, (d.geom_xpos, d.geom_xmat[..., 2], d._impl.contact.dist, d._impl.contact.geom)
     _, out = jax.lax.scan(body, s, jax.random.split(rng, env.episode_length))
     return out
 t0 = time.time()
-xpos, dist, cgeom = jax.device_get(jax.jit(run)(jax.random.PRNGKey(1)))   # xpos [T, n, G, 3], dist [T, n, C]
+xpos, zax, dist, cgeom = jax.device_get(jax.jit(run)(jax.random.PRNGKey(1)))   # xpos [T, n, G, 3], dist [T, n, C]
 print(obj, "episode", env.episode_length, "steps", n, "scenes", f"{time.time()-t0:.0f} s", "slots", dist.shape[-1])
 rb = mjm.geom_rbound
+CAPSULE = 3
+
+
+def seg_point(a, b, p):
+    """Distance from points p to segments [a, b] (broadcast over leading axes)."""
+    ab, ap = b - a, p - a
+    t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0, 1)
+    return np.linalg.norm(ap - t[..., None] * ab, axis=-1)
+
+
+def seg_seg(a0, a1, b0, b1, n=33):
+    """Segment-segment distance, by sampling one segment finely plus the exact point-segment distance (a lower
+    bound needs the exact minimum: sampling overestimates by at most half a sample step, subtracted)."""
+    t = np.linspace(0, 1, n)[:, None]
+    pts = a0[..., None, :] + t * (a1 - a0)[..., None, :]                      # [..., n, 3]
+    d = seg_point(b0[..., None, :], b1[..., None, :], pts).min(-1)
+    return d - 0.5 * np.linalg.norm(a1 - a0, axis=-1) / (n - 1)
+
+
+def tight_lower_bound(g):
+    """A lower bound on the distance of each pair [T, n, P]: capsules as their segments (radius subtracted), other
+    geoms as their bounding spheres. Tighter than MJX's sphere-sphere bound for long capsules."""
+    i, j = g[:, 0], g[:, 1]
+    def seg(k):
+        half = mjm.geom_size[k, 1]
+        return xpos[:, :, k] - half[:, None] * zax[:, :, k], xpos[:, :, k] + half[:, None] * zax[:, :, k]
+    ci, cj = mjm.geom_type[i] == CAPSULE, mjm.geom_type[j] == CAPSULE
+    ri = np.where(ci, mjm.geom_size[i, 0], rb[i]); rj = np.where(cj, mjm.geom_size[j, 0], rb[j])
+    if ci.all() and cj.all():
+        d = seg_seg(*seg(i), *seg(j))
+    elif ci.all():
+        d = seg_point(*seg(i), xpos[:, :, j])
+    elif cj.all():
+        d = seg_point(*seg(j), xpos[:, :, i])
+    else:
+        d = np.linalg.norm(xpos[:, :, j] - xpos[:, :, i], axis=-1)
+    return d - (ri + rj)
 for key, pairs in groups.items():
     g = np.array([(a, b) for a, b, _ in pairs])
     sd = np.linalg.norm(xpos[:, :, g[:, 1]] - xpos[:, :, g[:, 0]], axis=-1) - (rb[g[:, 0]] + rb[g[:, 1]])  # [T,n,P]
@@ -40,6 +77,12 @@ for key, pairs in groups.items():
     rank = np.argsort(np.argsort(sd, axis=-1), axis=-1)                         # [T, n, P]
     incontact_pairs = touching.sum(-1)
     worst_rank = int(rank[touching].max()) if touching.any() else -1
+    lb = tight_lower_bound(g)
+    assert not (touching & (lb > 1e-6)).any(), "the lower bound excludes a touching pair: it is not a bound"
+    maybe = (lb <= 0).sum(-1)
+    lrank = np.argsort(np.argsort(lb, axis=-1), axis=-1)
+    worst_lrank = int(lrank[touching].max()) if touching.any() else -1
     print(f"  {[int(t) for t in key.types]} data {key.data_ids} pairs {len(g)}: "
           f"sphere-overlap max {within.max()} p99 {np.percentile(within, 99):.0f} mean {within.mean():.1f}; "
-          f"in contact max {incontact_pairs.max()}; worst sphere-rank of a touching pair {worst_rank}")
+          f"in contact max {incontact_pairs.max()}; worst sphere-rank of a touching pair {worst_rank}; "
+          f"segment bound: may touch max {maybe.max()} p99 {np.percentile(maybe, 99):.0f}, worst rank {worst_lrank}")
