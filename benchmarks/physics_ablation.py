@@ -92,8 +92,8 @@ def _initial(name: str, mjm: mujoco.MjModel, batch: int) -> tuple[mjx.Model, mjx
     return m, jax.block_until_ready(d)
 
 
-def _time(fn, d, steps: int, repeats: int) -> tuple[float, float]:
-    """(seconds per call of ``steps`` applications of ``fn`` (median), compile seconds)."""
+def _time(fn, d, steps: int, repeats: int) -> tuple[float, float, mjx.Data]:
+    """(seconds per call of ``steps`` applications of ``fn`` (median), compile seconds, the last state)."""
     def run(d):
         return jax.lax.fori_loop(0, steps, lambda _, x: fn(x), d)
     t0 = time.perf_counter()

@@ -69,7 +69,7 @@ def bench_mjx(name: str, batch: int, contacts: bool, steps: int, repeats: int, o
         def body(s, k):
             a = jax.random.uniform(k, (batch, env.action_size), minval=-1.0, maxval=1.0)
             s = env.step(s, a)
-            return s, s.reward.mean()
+            return s, (s.reward.mean(), s.metrics["broadphase_overflow"].mean())
         return jax.lax.scan(body, state, jax.random.split(key, steps))
 
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
@@ -77,14 +77,15 @@ def bench_mjx(name: str, batch: int, contacts: bool, steps: int, repeats: int, o
     t0 = time.perf_counter()
     compiled = jax.jit(run, donate_argnums=0).lower(state, jax.random.PRNGKey(1)).compile()
     compile_s = time.perf_counter() - t0
-    state, r = compiled(state, jax.random.PRNGKey(1))  # warm-up
+    state, (r, over) = compiled(state, jax.random.PRNGKey(1))  # warm-up
     jax.block_until_ready(r)
-    times = []
+    times, overflow = [], [float(np.mean(over))]
     for i in range(repeats):
         t0 = time.perf_counter()
-        state, r = compiled(state, jax.random.PRNGKey(2 + i))
+        state, (r, over) = compiled(state, jax.random.PRNGKey(2 + i))
         jax.block_until_ready(r)
         times.append(time.perf_counter() - t0)
+        overflow.append(float(np.mean(over)))
     if not np.all(np.isfinite(np.asarray(r))):
         raise RuntimeError(f"non-finite rewards in the benchmark of {name} at batch {batch}")
     t = statistics.median(times)
@@ -96,7 +97,8 @@ def bench_mjx(name: str, batch: int, contacts: bool, steps: int, repeats: int, o
         "compile_s": compile_s, "peak_mem_bytes": peak_memory_bytes(),
         "program_mem_bytes": program_memory_bytes(compiled),
         "unstable_frac": float(np.asarray(state.metrics["unstable"]).mean()),
-        "broadphase_overflow_frac": float(np.asarray(state.metrics["broadphase_overflow"]).mean()),
+        # scene-control-steps of every timed call in which the broad-phase cull was not exact
+        "broadphase_overflow_frac": float(np.mean(overflow)),
         "max_pairs": k,
         "substeps": env.cfg.substeps, "solver_iterations": env.cfg.scene.solver_iterations,
         "ls_iterations": env.cfg.scene.ls_iterations,

@@ -15,7 +15,10 @@ the pairs that *may* touch (bound <= margin) are at most 23 of the tape's 108 an
 Exactness is checked, not assumed: :func:`overflow` counts, per scene, the pairs left out of the top K whose
 bound is within the margin (pairs that might touch and were not collided). When it is zero, the culled step
 is the full step up to the order of the contact rows (the left-out pairs' contacts would have been inactive).
-The env logs it as ``metrics["broadphase_overflow"]``.
+The env logs it as ``metrics["broadphase_overflow"]``, checked after every physics step (with MJX's Euler
+integrator, the scenes' default, a step collides once; RK4 collides four times and only its last pass is
+checked). Models built with a cull must be stepped through :func:`step` / :func:`forward` (or inside
+:func:`tight_broadphase`): plain ``mjx.step`` would apply MJX's own sphere-ranked cull to them, unchecked.
 
 MJX reads its collision driver from ``mujoco.mjx._src.collision_driver.collision`` at trace time;
 :func:`tight_broadphase` swaps in :func:`collision` for the duration of a trace. Private MJX API (pinned by
@@ -69,6 +72,9 @@ def _segment_segment(p1: jax.Array, q1: jax.Array, p2: jax.Array, q2: jax.Array)
     # t outside [0, 1]: clamp it and recompute s for that end of the second segment.
     s = jnp.where(t < 0, jnp.clip(-c / a_, 0.0, 1.0), jnp.where(t > 1, jnp.clip((b - c) / a_, 0.0, 1.0), s))
     t = jnp.clip(t, 0.0, 1.0)
+    # Degenerate segments (points): the closest point of the other segment to it, directly.
+    s, t = jnp.where(e <= 1e-12, jnp.clip(-c / a_, 0.0, 1.0), s), jnp.where(e <= 1e-12, 0.0, t)
+    s, t = jnp.where(a <= 1e-12, 0.0, s), jnp.where(a <= 1e-12, jnp.clip(f / e_, 0.0, 1.0), t)
     return jnp.linalg.norm(p1 + s[:, None] * d1 - (p2 + t[:, None] * d2), axis=-1)
 
 

@@ -34,7 +34,9 @@ def donut():
 def test_segment_distance_matches_brute_force():
     rng = np.random.default_rng(0)
     p1, q1, p2, q2 = (jnp.asarray(rng.normal(size=(200, 3)), jnp.float32) for _ in range(4))
-    q2 = q2.at[:20].set(p2[:20] + 1e-3 * (q1[:20] - p1[:20]))   # near-parallel pairs
+    q2 = q2.at[:20].set(p2[:20] + 1e-3 * (q1[:20] - p1[:20]))   # parallel pairs
+    q2 = q2.at[20:30].set(p2[20:30])                                # the second segment a point
+    q1 = q1.at[30:40].set(p1[30:40])                                # the first segment a point
     got = np.asarray(broadphase._segment_segment(p1, q1, p2, q2))
     t = np.linspace(0, 1, 401)
     a = np.asarray(p1)[:, None] + t[None, :, None] * np.asarray(q1 - p1)[:, None]

@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_grasp import contacts, env as env_lib, hand, noise, objects, pregrasps
+from mjx_grasp import broadphase, contacts, env as env_lib, hand, noise, objects, pregrasps
 
 T = 40
 CT = jnp.array([0.6, 0.6, 0.6, 0.0])
@@ -163,7 +163,7 @@ def test_link_forces_match_c_mujoco_and_point_away_from_the_object(setup):
     palm_rot = d.site_xmat[s.idx.palm_site].reshape(3, 3)
     forces_c = forces_c @ palm_rot
 
-    d_mjx = jax.jit(mujoco.mjx.forward)(s.model, mujoco.mjx.put_data(m, d))
+    d_mjx = jax.jit(broadphase.forward)(s.model, mujoco.mjx.put_data(m, d))   # the env's driver
     forces_mjx = np.asarray(jax.jit(contacts.link_forces)(s.model, d_mjx, s.geom_link,
                                                           d_mjx.site_xmat[s.idx.palm_site]))
     scale = np.abs(forces_c).max()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from mjx_grasp import OBJECTS, hand, make_env, objects, scene
+from mjx_grasp import broadphase, OBJECTS, hand, make_env, objects, scene
 
 
 @pytest.mark.parametrize("name", OBJECTS)
@@ -80,7 +80,7 @@ def test_closing_grasp_touches_with_two_fingers_and_mjx_matches_c():
 
     @jax.jit
     def rollout(dx):
-        return jax.lax.fori_loop(0, n, lambda _, x: mjx.step(mx, x), dx)
+        return jax.lax.fori_loop(0, n, lambda _, x: broadphase.step(mx, x), dx)   # the env's driver (culled)
 
     dx = rollout(dx)
     for _ in range(n):

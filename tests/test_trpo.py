@@ -381,3 +381,17 @@ def test_checkpoint_from_before_the_seen_field_loads_as_seeing_everything(tmp_pa
     path = ckpt.save(tmp_path, 2, old, {}, {})
     with pytest.raises(ckpt.CheckpointError, match="structure"):
         ckpt.load(path, state)
+
+
+def test_resume_across_a_new_metric_pads_its_history_with_nan(tmp_path):
+    """A checkpoint whose history lacks a metric (written before the metric existed) resumes; the metric's
+    earlier rows are NaN, so every history column keeps one row an iteration."""
+    train(SMALL, CONFIG, seed=1, iterations=2, checkpoint_dir=tmp_path, checkpoint_every=2)
+    (_, path), = ckpt.list_checkpoints(tmp_path)
+    state, step, meta, history = ckpt.load(path, init_state(SMALL, CONFIG, seed=1))
+    del history["kl"]
+    path.unlink()
+    ckpt.save(tmp_path, step, state, meta, history)
+    _, resumed = train(SMALL, CONFIG, seed=1, iterations=4, checkpoint_dir=tmp_path, checkpoint_every=2, resume=True)
+    assert resumed["kl"].shape[0] == resumed["episode_return"].shape[0] == 4
+    assert np.isnan(resumed["kl"][:2]).all() and np.isfinite(resumed["kl"][2:]).all()

@@ -575,6 +575,8 @@ def _evaluate(env: Any, state: TrainState, key: jax.Array, deterministic: bool) 
     per_env = lambda x: x.reshape(k, -1)  # noqa: E731
     out = {"episode_return": per_env(sums["return"])}
     out |= {name: per_env(v.astype(jnp.float32)) for name, v in final.metrics.items()}
+    if "broadphase_overflow" in sums:   # control steps of the episode the broad-phase cull was not exact in
+        out["broadphase_overflow_steps"] = per_env(sums["broadphase_overflow"])
     return out
 
 
@@ -583,10 +585,19 @@ def evaluate(
 ) -> dict[str, np.ndarray]:
     """One episode on every env with each run's policy (mean action by default).
 
-    Returns per-env values [K, M]: "episode_return" and every env metric at the last step (e.g. "success").
+    Returns per-env values [K, M]: "episode_return" and every env metric at the last step (e.g. "success"),
+    and with a broad-phase cull "broadphase_overflow_steps", the control steps in which it was not exact (a
+    warning is logged when any episode has one: its outcome is then approximate).
     """
     key = jax.random.PRNGKey(0) if key is None else key
-    return jax.device_get(_evaluate(env, state, key, deterministic))
+    out = jax.device_get(_evaluate(env, state, key, deterministic))
+    over = np.asarray(out.get("broadphase_overflow_steps", 0.0))
+    if np.any(over > 0):
+        log.warning(
+            "the broad-phase cull left out a pair that may touch in %d of %d evaluation episodes "
+            "(SceneConfig.max_pairs too small for them): their outcomes are approximate", int(np.sum(over > 0)),
+            over.size)
+    return out
 
 
 # ---------------------------------------------------------------------------------------- training loop
@@ -689,8 +700,10 @@ def train(
         metrics = jax.device_get(metrics)
         for j in range(n):
             row = {name: np.asarray(v[j]) for name, v in metrics.items()}
+            prior = max((len(h) for h in history.values()), default=0)
             for name, v in row.items():
-                history.setdefault(name, []).append(v)
+                # a metric the restored history lacks (a run resumed across a version that added it): NaN before
+                history.setdefault(name, [np.full_like(v, np.nan, dtype=np.float64)] * prior).append(v)
             if log_fn is not None:
                 log_fn(done + j, row)
         done += n
