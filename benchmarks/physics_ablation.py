@@ -114,9 +114,10 @@ def bench(name: str, variant: str, batch: int, steps: int, repeats: int) -> list
     cfg, drop_palm = _variant(variant)
     mjm = _model(name, cfg, drop_palm)
     m, d = _initial(name, mjm, batch)
-    stages = {"step": lambda x: broadphase.step(m, x)}
+    # Every stage is traced inside broadphase.tight_broadphase (below), so mjx.step / mjx.fwd_position use
+    # broadphase.collision: MJX's own driver (tests/test_broadphase.py), with its cull where the scene has one.
+    stages = {"step": lambda x: mjx.step(m, x)}
     if variant == "stages":
-        # broadphase.collision is MJX's driver (tests/test_broadphase.py), with its cull where the scene has one
         stages = {
             "collision": lambda x: broadphase.collision(m, mjx.kinematics(m, x)),
             "position": lambda x: mjx.fwd_position(m, x),
@@ -124,7 +125,7 @@ def bench(name: str, variant: str, batch: int, steps: int, repeats: int) -> list
         }
     rows = []
     for stage, f in stages.items():
-        with broadphase.tight_broadphase():   # traced inside: mjx.fwd_position / mjx.step use the same driver
+        with broadphase.tight_broadphase():
             t, c, out = _time(jax.vmap(f), d, steps, repeats)
         over = int(jax.jit(jax.vmap(lambda x: broadphase.overflow(m, x)))(out).max())
         rows.append({"object": name, "variant": variant, "stage": stage, "batch": batch, "overflow": over,

@@ -66,7 +66,7 @@ class SceneConfig:
 VALIDATED_MAX_PAIRS: dict[str, int] = {"donut": 32, "tape": 48}
 
 
-def max_pairs(name: str, cfg: SceneConfig) -> int:
+def resolved_max_pairs(name: str, cfg: SceneConfig) -> int:
     """The cull (pairs a collision group; 0: every pair) that ``cfg`` gives object ``name``'s scene."""
     if cfg.max_pairs < -1:
         raise ValueError(f"max_pairs must be -1 (validated per object), 0 (every pair) or K > 0, got {cfg.max_pairs}")
@@ -95,7 +95,7 @@ def scene_xml(obj: "objects_lib.ObjectModel", cfg: SceneConfig = SceneConfig(),
         for g in targets
     )
     flag = '<flag eulerdamp="disable"/>' if not cfg.eulerdamp else ""
-    k = max_pairs(obj.name, cfg)
+    k = resolved_max_pairs(obj.name, cfg)
     custom = f'<custom><numeric name="max_geom_pairs" data="{k}"/></custom>' if k else ""
     return f"""<mujoco model="barrett_{obj.name}">
   <compiler angle="radian" autolimits="true"/>

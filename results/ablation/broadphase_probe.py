@@ -1,5 +1,6 @@
 # One-off analysis (2026-12-14), not a benchmark: python results/ablation/broadphase_probe.py OBJECT [SCENES]
-"""How many candidate pairs per MJX collision group are ever within bounding-sphere reach (the quantity MJX's
+"""(The bound used by the env is `mjx_grasp/broadphase.py`, exact segment-segment in JAX; this one-off samples it.)
+How many candidate pairs per MJX collision group are ever within bounding-sphere reach (the quantity MJX's
 max_geom_pairs broad phase ranks by), and how many are in contact, over CT-style and random-action episodes."""
 import sys, time, numpy as np, jax, jax.numpy as jnp
 from mujoco.mjx._src import collision_driver as cd
