@@ -16,7 +16,7 @@ if [ "${SKIP_SETUP:-0}" = 1 ]; then mkdir -p "$OUT"; else
   . benchmarks/gpu_setup.sh
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 fi; nproc
-w() { grep -v -i "warp" | tee -a "$OUT/$1"; }
+w() { grep -v "Failed to import\|^Warp \|CUDA Toolkit\|Devices:\|\"cuda:0\"\|\"cpu\"\|Kernel cache\|root/.cache\|/tmp/warp_cache" | tee -a "$OUT/$1"; }
 OBJS=${OBJS:-donut bottle hammer drill tape}
 # Physics score of every test pre-grasp (31 noisy closings of the paper's 10 s episode + drop test, as stored), one process an object, in the
 # background beside anything already started; waits for all, then brings the scored pre-grasp files back.
@@ -80,6 +80,26 @@ table2_all() {
     && mv /tmp/jax_cache.tgz $OUT/ || ls -la /tmp/jax_cache.tgz 2>/dev/null
 }
 case "${1:-speed}" in
+warp)
+  # Issue 17: MJX's warp implementation (MuJoCo Warp) against MJX-JAX and C rollout, every object, contact forces
+  # on. Needs warp-lang in /tmp/site (benchmarks/gpu_warp.sh). Warp's kernels compile on first use (~160 s on a
+  # fresh H100) into WARP_CACHE_PATH, which stays on a warm machine.
+  export WARP_CACHE_PATH=/tmp/warp_cache XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
+  timeout 330 python3 benchmarks/throughput.py --objects drill --impls warp --batch-sizes 16384 65536 131072 \
+    --steps 20 --repeats 2 --out $OUT/throughput_warp_drill.json 2>&1 | w throughput_warp.log
+  timeout $((470 - SECONDS)) python3 benchmarks/throughput.py --objects hammer donut bottle tape --impls warp \
+    --batch-sizes 65536 --steps 20 --repeats 2 --out $OUT/throughput_warp.json 2>&1 | w throughput_warp.log
+  timeout $((575 - SECONDS)) python3 benchmarks/throughput.py --objects drill --impls jax --batch-sizes 65536 \
+    --steps 20 --repeats 2 --no-c --out $OUT/throughput_jax.json 2>&1 | w throughput_jax.log
+  ;;
+warptrain)
+  # Issue 17: a paper-preset TRPO iteration of the drill split (rollout / update) on warp, then training for the
+  # rest of the call: the wall-clock of a 100-iteration paper-preset run (or how far it got).
+  export WARP_CACHE_PATH=/tmp/warp_cache XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
+  timeout $((580 - SECONDS)) python3 benchmarks/train_speed.py --impl warp --objects drill --preset paper \
+    --num-envs ${2:-4096} --repeats 1 --iterations 100 --time-limit $((520 - SECONDS)) \
+    --out $OUT/train_speed_warp.json 2>&1 | w train_speed_warp.log
+  ;;
 speed)
   # Env throughput of all five objects + the C rollout (the table of issue 7), then what the tape's shared mesh
   # buys on the GPU (meshcopies = the old twelve mesh assets), the drill's stage split, a larger batch.

@@ -11,6 +11,7 @@ iteration caps) and a CPU can afford hundreds of full episodes in seconds.
     python benchmarks/solver_fidelity.py --objects all --num 100 --settings 1/4 2/4 4/8
     python benchmarks/solver_fidelity.py --split test --num 1000 --steps 1000 --ref 2/4 --settings   # CT, C MuJoCo
     python benchmarks/solver_fidelity.py --split test --num 150 --steps 1000 --ref 2/4 --settings 2/4:plane
+    python benchmarks/solver_fidelity.py --split test --num 150 --steps 1000 --ref 2/4:sub5 --settings 2/4:sub4 2/4:sub3 2/4:sub2
     python benchmarks/solver_fidelity.py --tiny
 """
 
@@ -37,7 +38,7 @@ def episode_outcomes(name: str, cfg: scene_lib.SceneConfig, ids: np.ndarray, ste
     grasps = pregrasps_lib.load(name)
     pos, quat = grasps.object_pose_in_hand()
     d = mujoco.MjData(m)
-    substeps = round(env_cfg.ctrl_dt / cfg.timestep)
+    substeps = round(env_cfg.ctrl_dt / scene_lib.resolved_timestep(name, cfg))
     drop = env_cfg.drop_steps * substeps
     held, worst_all = [], []
     for j in ids:
@@ -68,19 +69,24 @@ def episode_outcomes(name: str, cfg: scene_lib.SceneConfig, ids: np.ndarray, ste
 
 def setting_config(setting: str, base: scene_lib.SceneConfig) -> scene_lib.SceneConfig:
     """``"IT/LS"`` (Newton iterations / line-search iterations), optionally ``:plane`` (the palm's pairs on a
-    plane, ``SceneConfig.palm_collision``) and/or ``:copies`` (one mesh asset per piece,
-    ``SceneConfig(share_meshes=False)``), e.g. ``"2/4:plane:copies"``, as a scene config."""
+    plane, ``SceneConfig.palm_collision``), ``:copies`` (one mesh asset per piece,
+    ``SceneConfig(share_meshes=False)``), ``:subN`` (N physics steps a 10 ms control step, i.e. a timestep of
+    10/N ms) and/or ``:implicitfast`` (that integrator), e.g. ``"2/4:plane:copies"``, as a scene config."""
     solver, *flags = setting.split(":")
     try:
         it, ls = (int(x) for x in solver.split("/"))
     except ValueError:
-        raise ValueError(f"setting {setting!r}: expected IT/LS[:plane][:copies]") from None
-    unknown = set(flags) - {"plane", "copies"}
-    if unknown:
-        raise ValueError(f"setting {setting!r}: unknown flag(s) {sorted(unknown)} (expected plane, copies)")
+        raise ValueError(f"setting {setting!r}: expected IT/LS[:plane][:copies][:subN][:implicitfast]") from None
+    subs = [f for f in flags if f.startswith("sub") and f[3:].isdigit() and int(f[3:]) > 0]
+    unknown = set(flags) - {"plane", "copies", "implicitfast"} - set(subs)
+    if unknown or len(subs) > 1:
+        raise ValueError(f"setting {setting!r}: unknown flag(s) {sorted(unknown)} "
+                         "(expected plane, copies, implicitfast, one subN)")
+    timestep = env_lib.EnvConfig().ctrl_dt / int(subs[0][3:]) if subs else base.timestep
     return dataclasses.replace(base, solver_iterations=it, ls_iterations=ls,
                                palm_collision="plane" if "plane" in flags else "box",
-                               share_meshes="copies" not in flags)
+                               share_meshes="copies" not in flags, timestep=timestep,
+                               integrator="implicitfast" if "implicitfast" in flags else base.integrator)
 
 
 def main(argv: list[str] | None = None) -> dict:

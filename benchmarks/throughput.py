@@ -8,6 +8,7 @@ settings, the same pre-grasp starts, constant closing torques) in C MuJoCo's mul
 only (no force extraction or observation), so the ratio flatters C slightly.
 
     python benchmarks/throughput.py --objects all --batch-sizes 1024 4096 16384 65536
+    python benchmarks/throughput.py --objects all --impls jax warp --batch-sizes 65536   # MJX-JAX vs MJX-warp
     python benchmarks/throughput.py --tiny          # CPU smoke test (used by tests/test_benchmarks.py)
 
 Prints a Markdown table and writes JSON (``--out``). Measured steps never reach the drop test (the episode is
@@ -30,7 +31,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from mjx_grasp import OBJECTS, broadphase, env as env_lib, objects as objects_lib, pregrasps as pregrasps_lib
+from mjx_grasp import OBJECTS, backend, broadphase, env as env_lib, objects as objects_lib, pregrasps as pregrasps_lib
 
 
 def device_description() -> str:
@@ -90,17 +91,18 @@ def bench_mjx(name: str, batch: int, contacts: bool, steps: int, repeats: int, o
         raise RuntimeError(f"non-finite rewards in the benchmark of {name} at batch {batch}")
     t = statistics.median(times)
     sps = batch * steps / t
-    k = broadphase.max_pairs(env.scenes[0].mj_model)
+    k = broadphase.max_pairs(env.scenes[0].mj_model) if env.cfg.impl == "jax" else -1
+    engine = "mjx-warp" if env.cfg.impl == "warp" else "mjx" if k < 1 else f"mjx, max_pairs {k}"
     return {
-        "engine": "mjx" if k < 1 else f"mjx, max_pairs {k}", "object": name, "batch": batch, "contacts": contacts,
-        "env_steps_per_s": sps, "physics_steps_per_s": sps * env.cfg.substeps,
+        "engine": engine, "impl": env.cfg.impl, "object": name, "batch": batch, "contacts": contacts,
+        "env_steps_per_s": sps, "physics_steps_per_s": sps * env.scenes[0].substeps,
         "compile_s": compile_s, "peak_mem_bytes": peak_memory_bytes(),
         "program_mem_bytes": program_memory_bytes(compiled),
         "unstable_frac": float(np.asarray(state.metrics["unstable"]).mean()),
         # scene-control-steps of every timed call in which the broad-phase cull was not exact
         "broadphase_overflow_frac": float(np.mean(overflow)),
         "max_pairs": k,
-        "substeps": env.cfg.substeps, "solver_iterations": env.cfg.scene.solver_iterations,
+        "substeps": env.scenes[0].substeps, "solver_iterations": env.cfg.scene.solver_iterations,
         "ls_iterations": env.cfg.scene.ls_iterations,
     }
 
@@ -110,7 +112,7 @@ def bench_c(name: str, batch: int, steps: int, nthread: int, overrides: dict) ->
     env = env_lib.make_env((name,), contacts=True, preset="paper", num_envs=1, episode_steps=10**9,
                            pregrasps=[_grasps(name)], **overrides)
     s = env.scenes[0]
-    m, substeps = s.mj_model, env.cfg.substeps
+    m, substeps = s.mj_model, s.substeps
     grasps = s.grasps
     pos, quat = grasps.object_pose_in_hand()
     d = mujoco.MjData(m)
@@ -176,6 +178,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--max-pairs", type=int, default=None,
                    help="SceneConfig.max_pairs: MJX broad-phase cull (mjx_grasp/broadphase.py): 0 every pair, "
                         "-1 (default) the object's validated value")
+    p.add_argument("--impls", nargs="+", default=["jax"], choices=backend.IMPLS,
+                   help="MJX implementations to time (warp: MuJoCo Warp, needs warp-lang)")
+    p.add_argument("--warp-contacts", type=int, default=None, help="WarpSizes.contacts (0: the scene's pairs)")
+    p.add_argument("--warp-rows", type=int, default=None, help="WarpSizes.rows")
     p.add_argument("--tiny", action="store_true", help="CPU smoke size")
     p.add_argument("--out", default=None, help="JSON output path")
     a = p.parse_args(argv)
@@ -191,20 +197,25 @@ def main(argv: list[str] | None = None) -> list[dict]:
         overrides["scene_timestep"] = a.timestep
     if a.max_pairs is not None:
         overrides["scene_max_pairs"] = a.max_pairs
+    if a.warp_contacts is not None:
+        overrides["warp_contacts"] = a.warp_contacts
+    if a.warp_rows is not None:
+        overrides["warp_rows"] = a.warp_rows
     variants = {"yes": [True], "no": [False], "both": [True, False]}[a.contacts]
     header = (f"device: {device_description()} | host: {platform.node()} {os.cpu_count()} cores | "
               f"jax {jax.__version__} | mujoco {mujoco.__version__} | python {sys.version.split()[0]}")
     print(header, flush=True)
     rows = []
     for name in names:
-        for b in a.batch_sizes:
-            for c in variants:
-                try:
-                    rows.append(bench_mjx(name, b, c, a.steps, a.repeats, overrides))
-                except Exception as e:  # out of memory at the largest batch: record and go on
-                    print(f"mjx {name} batch {b}: failed: {type(e).__name__}: {str(e)[:200]}", flush=True)
-                    continue
-                print(table(rows[-1:]).splitlines()[-1], flush=True)
+        for impl in a.impls:
+            for b in a.batch_sizes:
+                for c in variants:
+                    try:
+                        rows.append(bench_mjx(name, b, c, a.steps, a.repeats, {**overrides, "impl": impl}))
+                    except Exception as e:  # out of memory at the largest batch: record and go on
+                        print(f"mjx-{impl} {name} batch {b}: failed: {type(e).__name__}: {str(e)[:200]}", flush=True)
+                        continue
+                    print(table(rows[-1:]).splitlines()[-1], flush=True)
         if not a.no_c:
             cb = a.c_batch or 4 * a.threads * 16
             rows.append(bench_c(name, cb, a.c_steps or a.steps, a.threads, overrides))
@@ -213,12 +224,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     print(header)
     print(table(rows))
     for name in names:
-        mjx_best = max((r for r in rows if r["object"] == name and r["engine"] == "mjx"),
-                       key=lambda r: r["env_steps_per_s"], default=None)
         c = next((r for r in rows if r["object"] == name and r["engine"].startswith("c-")), None)
-        if mjx_best and c:
-            print(f"{name}: best MJX {mjx_best['env_steps_per_s']:,.0f} env-steps/s at batch {mjx_best['batch']:,} = "
-                  f"{mjx_best['physics_steps_per_s'] / c['physics_steps_per_s']:.1f}x C rollout ({c['engine']})")
+        for impl in a.impls:
+            best = max((r for r in rows if r["object"] == name and r.get("impl") == impl and r["contacts"]),
+                       key=lambda r: r["env_steps_per_s"], default=None)
+            if best and c:
+                print(f"{name}: best MJX-{impl} {best['env_steps_per_s']:,.0f} env-steps/s at batch {best['batch']:,}"
+                      f" = {best['physics_steps_per_s'] / c['physics_steps_per_s']:.1f}x C rollout ({c['engine']})")
     if a.out:
         write_results(a.out, header, rows)
     return rows

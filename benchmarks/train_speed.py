@@ -3,6 +3,7 @@ observation statistics), policy update (gradient + conjugate gradient + line sea
 fused iteration, compile times, and time to a target train success rate.
 
     python benchmarks/train_speed.py --objects drill --num-envs 4096 --preset paper --iterations 20 --target 0.5
+    python benchmarks/train_speed.py --impl warp --iterations 100 --time-limit 400   # a paper-preset run's wall-clock
     python benchmarks/train_speed.py --tiny         # CPU smoke test
 
 Each piece is jitted on its own for the split (so the split sums to a little more than the fused iteration).
@@ -46,12 +47,14 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--iterations", type=int, default=0, help="train this long to measure time to --target")
     p.add_argument("--target", type=float, default=0.5, help="train success rate to reach")
+    p.add_argument("--impl", default="jax", help="physics: jax or warp (env.EnvConfig.impl)")
+    p.add_argument("--time-limit", type=float, default=None, help="stop the --iterations training after this many s")
     p.add_argument("--tiny", action="store_true")
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     if a.tiny:
         a.num_envs, a.preset, a.repeats, a.objects = 4, "tiny", 1, ["donut"]
-    env = make_env(tuple(a.objects), contacts=a.contacts, preset=a.preset, num_envs=a.num_envs)
+    env = make_env(tuple(a.objects), contacts=a.contacts, preset=a.preset, num_envs=a.num_envs, impl=a.impl)
     config = trpo.PRESETS["baselines"]
     state = jax.device_put(trpo.init_state(env, config), jax.devices()[0])
     keys = jax.random.split(jax.random.PRNGKey(0), 3)[None]
@@ -70,7 +73,8 @@ def main(argv: list[str] | None = None) -> dict:
     steps = env.num_envs * (env.episode_length + 2 * env.cfg.drop_steps)
     parts = {"rollout": t_roll, "prepare": t_prep, "policy_update (grad+CG+line search)": t_upd, "value_fit": t_fit}
     total = sum(parts.values())
-    header = f"device: {device_description()} | jax {jax.__version__} | {'+'.join(a.objects)} {a.preset} B={env.num_envs} T={env.episode_length}"
+    header = (f"device: {device_description()} | jax {jax.__version__} | impl {a.impl} | {'+'.join(a.objects)} "
+              f"{a.preset} B={env.num_envs} T={env.episode_length} substeps {[s.substeps for s in env.scenes]}")
     print(header)
     print("| piece | s | share | compile s |\n| --- | ---: | ---: | ---: |")
     for (name, t), c in zip(parts.items(), (c_roll, c_prep, c_upd, c_fit)):
@@ -89,9 +93,13 @@ def main(argv: list[str] | None = None) -> dict:
                 reached[0] = (i, time.perf_counter() - t0)
             print(f"iter {i} success {float(np.mean(m['success'])):.3f} return {float(np.mean(m['episode_return'])):.2f}")
 
-        trpo.train(env, config, iterations=a.iterations, log_fn=log_fn)
+        _, history = trpo.train(env, config, iterations=a.iterations, log_fn=log_fn, time_limit_s=a.time_limit)
+        done = len(next(iter(history.values()))) if history else 0
         result["time_to_target"] = {"target": a.target, "iteration": reached[0] and reached[0][0],
                                     "wall_s": reached[0] and reached[0][1], "budget_iterations": a.iterations}
+        result["training"] = {"iterations_done": done, "wall_s": time.perf_counter() - t0,
+                              "success": [float(np.mean(x)) for x in history.get("success", [])]}
+        print(f"training: {done} iterations in {result['training']['wall_s']:.1f} s (compile included)")
         print(f"time to train success {a.target}: {result['time_to_target']}")
     if a.out:
         Path(a.out).write_text(json.dumps(result, indent=1))

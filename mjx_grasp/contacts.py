@@ -7,8 +7,11 @@ are summed and rotated into the palm frame: the paper's 27-D contact observation
 
 The force comes from ``mujoco.mjx._src.support.contact_force_dim`` (MJX's port of ``mj_contactForce``; the
 public ``contact`` sensors of MJX cover geom-geom pairs only, not "all contacts on a body"). That function is in
-MJX's private ``_src`` package; tests/test_contacts.py pins it against C MuJoCo's ``mj_contactForce`` so that
-an MJX upgrade that changes it fails loudly rather than silently.
+MJX's private ``_src`` package; tests/test_env.py pins it against C MuJoCo's ``mj_contactForce`` (``link_forces_c``
+below) so that an MJX upgrade that changes it fails loudly. The warp backend's counterpart is
+``backend.WarpBackend.link_forces`` (tests/test_warp.py, every object). The forces are the constraint solve of the
+last physics step of a control step, made at the state before that step's integration: they lag the returned
+state by one physics step. Measured agreement with C MuJoCo per object: docs/physics.md.
 """
 
 from __future__ import annotations
@@ -57,3 +60,20 @@ def link_forces(m: mjx.Model, d: mjx.Data, geom_link: jax.Array, palm_xmat: jax.
 def links_in_contact(forces: jax.Array, threshold: float) -> jax.Array:
     """Number of sensing links pushed by the object with more than ``threshold`` newtons. ``forces: [..., 9, 3]``."""
     return jnp.sum(jnp.linalg.norm(forces, axis=-1) > threshold, axis=-1)
+
+
+def link_forces_c(m, d, geom_link, palm_xmat) -> "np.ndarray":
+    """C MuJoCo's counterpart of :func:`link_forces` (``mj_contactForce`` on a ``mujoco.MjData``): the reference
+    the backends are pinned against. Returns ``[9, 3]`` newtons, palm frame."""
+    import mujoco
+    import numpy as np
+
+    out, f6 = np.zeros((NUM_LINKS, 3)), np.zeros(6)
+    for k, c in enumerate(d.contact[:d.ncon]):
+        mujoco.mj_contactForce(m, d, k, f6)
+        f_world = c.frame.reshape(3, 3).T @ f6[:3]          # force on geom[1] from geom[0]
+        for side, sign in ((1, 1.0), (0, -1.0)):
+            link = geom_link[c.geom[side]]
+            if link >= 0:
+                out[link] += sign * f_world
+    return out @ np.asarray(palm_xmat).reshape(3, 3)

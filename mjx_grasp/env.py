@@ -47,7 +47,7 @@ import numpy as np
 from brax.envs.base import State
 from mujoco import mjx
 
-from mjx_grasp import broadphase
+from mjx_grasp import backend as backend_lib
 from mjx_grasp import contacts as contacts_lib
 from mjx_grasp import noise as noise_lib
 from mjx_grasp import objects as objects_lib
@@ -74,14 +74,17 @@ class EnvConfig:
     max_speed: float = 200.0           # m/s or rad/s, above this a scene counts as exploded (a free 0.1 kg
                                        # object pushed by 12 N for 0.5 s reaches 60 m/s: stay above that)
     split: str = "train"               # pre-grasps that reset() samples from
+    impl: str = "jax"                  # physics: "jax" (MJX's JAX implementation) or "warp" (MuJoCo Warp, backend.py)
+    warp: backend_lib.WarpSizes = backend_lib.WarpSizes()   # warp's contact / constraint buffers a scene
     scene: scene_lib.SceneConfig = scene_lib.SceneConfig()
     reward: reward_lib.RewardConfig = reward_lib.RewardConfig()
 
-    @property
-    def substeps(self) -> int:
-        n = round(self.ctrl_dt / self.scene.timestep)
-        if n < 1 or abs(n * self.scene.timestep - self.ctrl_dt) > 1e-9:
-            raise ValueError(f"ctrl_dt {self.ctrl_dt} is not a multiple of the physics step {self.scene.timestep}")
+    def substeps(self, name: str) -> int:
+        """Physics steps a control step for object ``name`` (its physics step: ``scene.resolved_timestep``)."""
+        dt = scene_lib.resolved_timestep(name, self.scene)
+        n = round(self.ctrl_dt / dt)
+        if n < 1 or abs(n * dt - self.ctrl_dt) > 1e-9:
+            raise ValueError(f"ctrl_dt {self.ctrl_dt} is not a multiple of the physics step {dt} s ({name or 'set'})")
         return n
 
     @property
@@ -96,7 +99,14 @@ class EnvConfig:
             raise ValueError(f"episode_steps must be >= 1, got {self.episode_steps}")
         if self.drop_radius <= 0 or self.drop_force < 0:
             raise ValueError("drop_radius must be > 0 and drop_force >= 0")
-        _ = self.substeps
+        backend_lib.check_impl(self.impl)
+        self.warp.validate()
+        if self.scene.timestep < 0:
+            raise ValueError(f"scene timestep must be 0 (validated per object) or > 0 s, got {self.scene.timestep}")
+        # An explicit step, or else every built-in object's validated one (and the 2 ms of any other object),
+        # must divide the control step.
+        for name in ("",) if self.scene.timestep > 0 else ("", *scene_lib.VALIDATED_TIMESTEP):
+            _ = self.substeps(name)
 
 
 PRESETS: dict[str, EnvConfig] = {
@@ -115,6 +125,7 @@ def make_config(preset: str = "paper", **overrides) -> EnvConfig:
     cfg = PRESETS[preset]
     scene_over = {k[6:]: overrides.pop(k) for k in list(overrides) if k.startswith("scene_")}
     reward_over = {k[7:]: overrides.pop(k) for k in list(overrides) if k.startswith("reward_")}
+    warp_over = {k[5:]: overrides.pop(k) for k in list(overrides) if k.startswith("warp_")}
     unknown = set(overrides) - {f.name for f in dataclasses.fields(EnvConfig)}
     if unknown:
         raise ValueError(f"unknown environment option(s) {sorted(unknown)}")
@@ -123,6 +134,7 @@ def make_config(preset: str = "paper", **overrides) -> EnvConfig:
         **overrides,
         scene=dataclasses.replace(cfg.scene, **scene_over),
         reward=dataclasses.replace(cfg.reward, **reward_over),
+        warp=dataclasses.replace(cfg.warp, **warp_over),
     )
     cfg.validate()
     return cfg
@@ -134,12 +146,16 @@ CONTACT_SIZE = 27
 
 
 class _ObjectScene:
-    """Static, host-side pieces of one object's scene: the models and the pre-grasp table as device arrays."""
+    """Static, host-side pieces of one object's scene: the physics backend and the pre-grasp table as device
+    arrays. ``batch``: the object's sub-batch (the warp backend sizes its shared contact buffer by it)."""
 
-    def __init__(self, obj: objects_lib.ObjectModel, grasps: pregrasps_lib.PregraspSet, cfg: EnvConfig):
+    def __init__(self, obj: objects_lib.ObjectModel, grasps: pregrasps_lib.PregraspSet, cfg: EnvConfig,
+                 batch: int):
         self.name = obj.name
         self.mj_model = scene_lib.build(obj, cfg.scene)
-        self.model = mjx.put_model(self.mj_model)
+        self.substeps = cfg.substeps(obj.name)
+        self.backend = backend_lib.make(self.mj_model, batch, cfg.impl, cfg.warp)
+        self.model = self.backend.model
         self.idx = scene_lib.index(self.mj_model)
         self.grasps = grasps
         pos, quat = grasps.object_pose_in_hand()
@@ -148,7 +164,7 @@ class _ObjectScene:
         self.spread = jnp.asarray(grasps.spread, jnp.float32)  # [N]
         self.surface = jnp.asarray(obj.surface_points, jnp.float32)  # [S, 3] object frame
         self.geom_link = jnp.asarray(self.idx.geom_link)
-        self.template = mjx.make_data(self.model)
+        self.template = self.backend.template
         self.reset_pool = jnp.asarray(grasps.split(cfg.split))
         if self.reset_pool.size == 0:
             raise ValueError(f"object {obj.name!r} has no pre-grasps in split {cfg.split!r}")
@@ -167,8 +183,8 @@ class GraspEnv:
         if cfg.num_envs % len(objects):
             raise ValueError(f"num_envs {cfg.num_envs} must be a multiple of the number of objects ({len(objects)})")
         self.cfg = cfg
-        self.scenes = tuple(_ObjectScene(o, g, cfg) for o, g in zip(objects, grasps))
         self.sub_batch = cfg.num_envs // len(objects)
+        self.scenes = tuple(_ObjectScene(o, g, cfg, self.sub_batch) for o, g in zip(objects, grasps))
         self.fixed_ids = None
         if pregrasp_ids is not None:
             ids = pregrasp_ids if isinstance(pregrasp_ids, (tuple, list)) else [pregrasp_ids]
@@ -244,6 +260,8 @@ class GraspEnv:
         rng, k_obs = jax.random.split(rng)
         info["rng"] = rng
         obs = self._observe(q, k_obs)
+        # The asymmetric critic's input (train.trpo): the noise-free 44-D observation; the policy never sees it.
+        info["critic_obs"] = self._observe(q, None, privileged=True)
         zeros = jnp.zeros(self.num_envs)
         metrics = {k: zeros for k in self.metric_names()}
         return State(pipeline_state=datas, obs=obs, reward=zeros, done=jnp.zeros(self.num_envs), metrics=metrics,
@@ -292,7 +310,9 @@ class GraspEnv:
             "last_action": a,
             "link_forces": q["link_forces"],
             "grasp": q["grasp"],
+            "critic_obs": self._observe(q, None, privileged=True),
         }
+        # The episode's end (the drop test) is a termination: no info["truncation"], so learners read zeros.
         done = jnp.full(self.num_envs, last, dtype=jnp.float32)
         return state.replace(pipeline_state=datas, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
 
@@ -312,10 +332,10 @@ class GraspEnv:
             d, bad, worst, q, over = carry
             sign = jnp.where(i <= cfg.drop_steps, 1.0, -1.0)
             force = jnp.where(i == 0, 0.0, sign * cfg.drop_force) * up
-            d1, over1 = self._physics(s, d, ctrl, force, cfg.substeps)
+            d1, over1 = self._physics(s, d, ctrl, force, s.substeps)
             over = over | (over1 & ~bad)
             bad = bad | self._exploded(d1)
-            d = _select(bad, d, d1)
+            d = s.backend.select(bad, d, d1)
             q = jax.lax.cond(i == 0, lambda: self._scene_quantities(s, d), lambda: q)
             dist = jnp.linalg.norm(self._object_pos(s, d) - q["obj_pos"], axis=-1)
             worst = jnp.where(i > 0, jnp.maximum(worst, dist), worst)
@@ -340,27 +360,17 @@ class GraspEnv:
         qpos = qpos.at[s.idx.object_qpos:s.idx.object_qpos + 3].set(s.obj_pos[i])
         qpos = qpos.at[s.idx.object_qpos + 3:s.idx.object_qpos + 7].set(s.obj_quat[i])
         d = s.template.replace(qpos=qpos, qvel=jnp.zeros_like(s.template.qvel))
-        return broadphase.forward(s.model, d)
+        return s.backend.forward(d)
 
     def _physics(self, s: _ObjectScene, d: mjx.Data, ctrl: jax.Array, force: jax.Array,
                  n: int) -> tuple[mjx.Data, jax.Array]:
         """``n`` physics steps of a sub-batch with ``ctrl [b, 4]`` and a force ``[b, 3]`` N on the object's COM.
 
-        Returns the data and ``[b]`` bool: the broad phase left out a pair that may touch in some step (never
-        without ``SceneConfig.max_pairs``)."""
+        Returns the data and ``[b]`` bool: some step was not exact (JAX: the broad phase left out a pair that
+        may touch, never without ``SceneConfig.max_pairs``; warp: a contact or constraint buffer overflowed)."""
         xfrc = jnp.zeros_like(d.xfrc_applied).at[:, s.idx.object_body, :3].set(force)
         d = d.replace(ctrl=ctrl, xfrc_applied=xfrc)
-        step = jax.vmap(broadphase.step, in_axes=(None, 0))
-        over = jnp.zeros(d.qpos.shape[0], bool)
-        if broadphase.max_pairs(s.mj_model) < 0:
-            return jax.lax.fori_loop(0, n, lambda _, x: step(s.model, x), d), over
-        count = jax.vmap(broadphase.overflow, in_axes=(None, 0))
-
-        def body(_, carry):
-            x, over = carry
-            x = step(s.model, x)
-            return x, over | (count(s.model, x) > 0)
-        return jax.lax.fori_loop(0, n, body, (d, over))
+        return s.backend.steps(d, n)
 
     def _exploded(self, d: mjx.Data) -> jax.Array:
         finite = jnp.all(jnp.isfinite(d.qpos), axis=-1) & jnp.all(jnp.isfinite(d.qvel), axis=-1)
@@ -385,8 +395,7 @@ class GraspEnv:
         v_lin = d.qvel[:, s.idx.object_qvel:s.idx.object_qvel + 3]           # world frame
         w_body = d.qvel[:, s.idx.object_qvel + 3:s.idx.object_qvel + 6]      # object frame
         w_world = jnp.einsum("bij,bj->bi", obj_rot, w_body)
-        forces = jax.vmap(contacts_lib.link_forces, in_axes=(None, 0, None, 0))(
-            s.model, d, s.geom_link, palm_rot)                                 # [b, 9, 3]
+        forces = s.backend.link_forces(d, s.geom_link, palm_rot)              # [b, 9, 3]
         surface = obj_pos[:, None, :] + jnp.einsum("bij,sj->bsi", obj_rot, s.surface)  # [b, S, 3]
         tips = d.site_xpos[:, s.idx.tip_sites]                                  # [b, 3, 3]
         tip_dist = jnp.min(jnp.linalg.norm(tips[:, :, None] - surface[:, None], axis=-1), axis=-1)
@@ -407,26 +416,20 @@ class GraspEnv:
             ),
         }
 
-    def _observe(self, q: dict, rng: jax.Array) -> jax.Array:
+    def _observe(self, q: dict, rng: jax.Array | None, privileged: bool = False) -> jax.Array:
+        """The policy's observation ``[B, 17 or 44]``; with ``privileged``, the critic's ``[B, 44]`` instead:
+        the true pose (no noise, ``rng`` unused) and the link forces whatever ``cfg.contacts`` says."""
         cfg = self.cfg
         pos, quat = q["obj_pos_palm"], q["obj_quat_palm"]
-        if cfg.pose_noise:
+        if cfg.pose_noise and not privileged:
             pos, quat = noise_lib.noisy_pose(rng, pos, quat, cfg.noise_pos_radius, cfg.noise_max_angle)
         # A quaternion and its negative are one rotation: fix the sign so the observation is continuous.
         quat = quat * jnp.where(quat[:, :1] < 0, -1.0, 1.0)
         parts = [q["joints"], pos, quat, q["twist_palm"]]
-        if cfg.contacts:
+        if cfg.contacts or privileged:
             parts.append(q["link_forces"].reshape(self.num_envs, CONTACT_SIZE))
         obs = jnp.concatenate(parts, axis=-1)
         return jnp.where(jnp.isfinite(obs), obs, 0.0)
-
-
-def _select(mask: jax.Array, old, new):
-    """Per-scene ``where(mask, old, new)`` over a batched pytree."""
-    def sel(o, n):
-        m = mask.reshape(mask.shape + (1,) * (n.ndim - 1))
-        return jnp.where(m, o, n)
-    return jax.tree.map(sel, old, new)
 
 
 def _quat_conj(q: jax.Array) -> jax.Array:
@@ -451,26 +454,39 @@ def _mat_to_quat(r: jax.Array) -> jax.Array:
     return jnp.stack([w, x, y, z])
 
 
-def make_env(objects: Sequence[str] | str = ("drill",), contacts: bool = True, pose_noise: bool = False,
+def make_env(objects: Sequence[str | objects_lib.ObjectModel] | str | objects_lib.ObjectModel = ("drill",),
+             contacts: bool = True, pose_noise: bool = False,
              preset: str = "paper", pregrasps: Sequence[pregrasps_lib.PregraspSet] | None = None,
              pregrasp_ids: Sequence[np.ndarray] | np.ndarray | None = None, **overrides) -> GraspEnv:
     """Build the batched grasp environment (SPEC S10).
 
-    ``objects``: names from ``mjx_grasp.OBJECTS`` (or one name). ``pregrasps``: one set per object; by default
-    the stored database (``pregrasps.load``). ``overrides``: any ``EnvConfig`` field, ``scene_<field>`` for
-    ``SceneConfig`` and ``reward_<field>`` for ``RewardConfig``. ``pregrasp_ids``: fixed start pre-grasps
-    (see ``GraspEnv``).
+    ``objects``: names from ``mjx_grasp.OBJECTS`` and/or ``objects.ObjectModel``s (a user's mesh:
+    ``objects.from_mesh(path, mass)``), or one of either. ``pregrasps``: one set per object; by default the
+    stored database (``pregrasps.load``) of named objects; an ``ObjectModel`` has none, so pass them
+    (``pregrasps.generate(model)``; the command ``python -m train.trpo --mesh FILE`` does all of it).
+    ``overrides``: any ``EnvConfig`` field, ``scene_<field>`` for ``SceneConfig`` and ``reward_<field>`` for
+    ``RewardConfig``. ``pregrasp_ids``: fixed start pre-grasps (see ``GraspEnv``).
     """
-    if isinstance(objects, str):
+    if isinstance(objects, (str, objects_lib.ObjectModel)):
         objects = (objects,)
     objects = tuple(objects)
-    for name in objects:
-        if name not in objects_lib.OBJECTS:
-            raise ValueError(f"unknown object {name!r}: expected one of {objects_lib.OBJECTS}")
-    if len(set(objects)) != len(objects):
-        raise ValueError(f"objects listed twice: {objects}")
+    for o in objects:
+        if isinstance(o, objects_lib.ObjectModel):
+            continue
+        if not isinstance(o, str):
+            raise TypeError(f"objects: expected names or objects.ObjectModel, got {type(o).__name__}")
+        if o not in objects_lib.OBJECTS:
+            raise ValueError(f"unknown object {o!r}: expected one of {objects_lib.OBJECTS}, or an "
+                             f"objects.ObjectModel (a mesh file's: objects.from_mesh(path, mass))")
+    names = tuple(o.name if isinstance(o, objects_lib.ObjectModel) else o for o in objects)
+    if len(set(names)) != len(names):
+        raise ValueError(f"objects listed twice: {names}")
     cfg = make_config(preset, contacts=contacts, pose_noise=pose_noise, **overrides)
-    models = [objects_lib.load(n) for n in objects]
     if pregrasps is None:
-        pregrasps = [pregrasps_lib.load(n) for n in objects]
+        own = [o.name for o in objects if isinstance(o, objects_lib.ObjectModel)]
+        if own:
+            raise ValueError(f"object {own[0]!r} is an ObjectModel and has no stored pre-grasps: pass "
+                             f"pregrasps=[...], one set per object (mjx_grasp.pregrasps.generate(model) makes them)")
+        pregrasps = [pregrasps_lib.load(n) for n in names]
+    models = [o if isinstance(o, objects_lib.ObjectModel) else objects_lib.load(o) for o in objects]
     return GraspEnv(models, list(pregrasps), cfg, pregrasp_ids=pregrasp_ids)

@@ -15,7 +15,11 @@ Settings follow the MJX performance notes (and are pinned by tests/test_scene.py
 - pyramidal friction cones, condim 3 (MJX's fast path; torsional friction is not needed for a drop test);
 - ``eulerdamp`` off: joint damping is small against the armature (b dt / I = 0.1), so explicit damping is
   stable, and the implicit damping solve is an extra factorisation per step in MJX;
-- physics step 2 ms, 5 substeps per 10 ms control step (measured stable at full torque, see tests).
+- physics step per object (``VALIDATED_TIMESTEP``): 5 ms (2 substeps of the 10 ms control step) for the donut,
+  bottle, hammer and drill, 2 ms (5 substeps) for the tape and any other object. Chosen by
+  ``benchmarks/solver_fidelity.py`` (C MuJoCo, paper episode, full-torque CT + drop test on the 150 test
+  pre-grasps): 5 ms keeps 98.7-99.3 % of the 2 ms outcomes on the four, while the tape drops to 90.7 % at 5 ms
+  and 95.3 % at 2.5 ms (its 1 um noise floor is 96 %); docs/physics.md.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ PALM_PLANE = "palm_plane"   # the plane geom of SceneConfig(palm_collision="plan
 class SceneConfig:
     """Physics settings of the scene (SI units)."""
 
-    timestep: float = 0.002            # s, physics step
+    timestep: float = 0.0              # s, physics step; 0 takes the object's VALIDATED_TIMESTEP (2 ms if none)
     solver_iterations: int = 2
     ls_iterations: int = 4
     solver: str = "Newton"             # "Newton" | "CG"
@@ -64,6 +68,19 @@ class SceneConfig:
 # the other objects' groups have at most 19 pairs, which no useful K would cut.
 # The tape's 32 left out a pair that may touch in 1.3-2.7 % of its paper-length episodes; 48 in none of 150.
 VALIDATED_MAX_PAIRS: dict[str, int] = {"donut": 32, "tape": 48}
+
+
+# Physics step of the objects where a step above 2 ms was measured to keep the outcomes (module docstring;
+# results/fidelity/substeps_test_T1000.md). The tape is not here: it keeps 2 ms.
+DEFAULT_TIMESTEP = 0.002
+VALIDATED_TIMESTEP: dict[str, float] = {"donut": 0.005, "bottle": 0.005, "hammer": 0.005, "drill": 0.005}
+
+
+def resolved_timestep(name: str, cfg: SceneConfig) -> float:
+    """The physics step (s) that ``cfg`` gives object ``name``'s scene."""
+    if cfg.timestep < 0:
+        raise ValueError(f"timestep must be 0 (validated per object) or > 0 s, got {cfg.timestep}")
+    return VALIDATED_TIMESTEP.get(name, DEFAULT_TIMESTEP) if cfg.timestep == 0 else cfg.timestep
 
 
 def resolved_max_pairs(name: str, cfg: SceneConfig) -> int:
@@ -99,7 +116,7 @@ def scene_xml(obj: "objects_lib.ObjectModel", cfg: SceneConfig = SceneConfig(),
     custom = f'<custom><numeric name="max_geom_pairs" data="{k}"/></custom>' if k else ""
     return f"""<mujoco model="barrett_{obj.name}">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{cfg.timestep:.6g}" gravity="0 0 0" iterations="{cfg.solver_iterations}"
+  <option timestep="{resolved_timestep(obj.name, cfg):.12g}" gravity="0 0 0" iterations="{cfg.solver_iterations}"
           ls_iterations="{cfg.ls_iterations}" solver="{cfg.solver}" integrator="{cfg.integrator}" cone="{cfg.cone}">
     {flag}
   </option>

@@ -76,7 +76,7 @@ def test_closing_grasp_touches_with_two_fingers_and_mjx_matches_c():
     _, m, idx, d = _grasp_setup()
     mx = mjx.put_model(m)
     dx = mjx.put_data(m, d)
-    n = 40 * 5  # 40 control steps of 5 physics steps
+    n = round(0.4 / m.opt.timestep)  # 40 control steps of 10 ms (the object's physics step: scene.VALIDATED_TIMESTEP)
 
     @jax.jit
     def rollout(dx):

@@ -5,7 +5,9 @@ the same directory, fsync'd, then `os.replace`d onto its final name and the dire
 name only ever holds a complete file; a crash leaves at most a stale temporary that readers ignore. The file
 carries a SHA-256 of its payload and the metadata it was written with: `load` refuses (raises
 `CheckpointError`) a file that is truncated, corrupted or does not match the template's structure, shapes and
-dtypes, instead of restoring something silently wrong.
+dtypes, instead of restoring something silently wrong. `newest_valid` finds the newest checkpoint of a directory
+that verifies (and the newer ones that do not), and `set_aside` renames a damaged one out of the way (never
+deleting it), which is how `python -m train.trpo --resume` falls back past a damaged newest checkpoint.
 """
 
 from __future__ import annotations
@@ -38,7 +40,10 @@ class CheckpointError(RuntimeError):
 # Fields added after checkpoints were first written, whose template value is what an older checkpoint's run did:
 # `load` takes them from the template when a file lacks them (and says so), and refuses any other missing leaf.
 #   seen (normalize.Normaliser, 2026-12-13): the observed dimensions; older runs observed all (ones).
-BACKFILL = frozenset({"seen"})
+#   critic_normaliser, value_scale (trpo.TrainState, 2026-12-15): None unless the run turned on an asymmetric
+#     critic or value-target normalisation, which older runs did not have (train.trpo's resume refuses a
+#     checkpoint whose saved config differs from the run's before it restores anything).
+BACKFILL = frozenset({"seen", "critic_normaliser", "value_scale"})
 
 
 def _backfill(template_sd: Any, sd: Any, path: str = "") -> list[str]:
@@ -74,9 +79,46 @@ def list_checkpoints(directory: str | os.PathLike) -> list[tuple[int, Path]]:
 
 
 def latest(directory: str | os.PathLike) -> Path | None:
-    """The newest final-named checkpoint, or None. Its contents are validated by `load`."""
+    """The newest final-named checkpoint, or None. Its contents are validated by `load` (see `newest_valid`)."""
     found = list_checkpoints(directory)
     return found[-1][1] if found else None
+
+
+def verify(path: str | os.PathLike) -> str | None:
+    """None if `path` is a complete checkpoint whose checksum matches, else the reason it is not (one line)."""
+    try:
+        read(path)
+    except CheckpointError as e:
+        return str(e).removeprefix(f"{path}: ")
+    return None
+
+
+def newest_valid(directory: str | os.PathLike) -> tuple[Path | None, list[tuple[Path, str]]]:
+    """(the newest checkpoint that verifies or None, [(path, reason)] of the newer ones that do not).
+
+    Verifying reads and hashes each file (format, version, checksum); whether it fits a training's settings is
+    still `load`'s (and the trainer's) check.
+    """
+    skipped = []
+    for _, path in reversed(list_checkpoints(directory)):
+        reason = verify(path)
+        if reason is None:
+            return path, skipped
+        skipped.append((path, reason))
+    return None, skipped
+
+
+def set_aside(path: str | os.PathLike) -> Path:
+    """Rename a damaged checkpoint to `<name>.corrupt` (`.corrupt.1`, ... if taken), out of `list_checkpoints`'
+    sight: kept for inspection, never deleted, and never overwritten by the checkpoint of the same step."""
+    path = Path(path)
+    target, k = path.with_name(path.name + ".corrupt"), 0
+    while target.exists():
+        k += 1
+        target = path.with_name(f"{path.name}.corrupt.{k}")
+    os.replace(path, target)
+    _fsync_dir(path.parent)
+    return target
 
 
 def _fsync_dir(directory: Path) -> None:

@@ -110,3 +110,15 @@ def gaussian_kl(mean0: jax.Array, log_std0: jax.Array, mean1: jax.Array, log_std
 def gaussian_entropy(log_std: jax.Array) -> jax.Array:
     """Entropy of a diagonal Gaussian. log_std: [A] -> []."""
     return jnp.sum(log_std + _HALF_LOG_2PI_E)
+
+
+def rescale_value_head(params: ValueParams, old_mean: jax.Array, old_std: jax.Array, new_mean: jax.Array,
+                       new_std: jax.Array) -> ValueParams:
+    """PopArt's output preservation: the value net predicts (V - mean) / std; when the statistics move from
+    (old_mean, old_std) to (new_mean, new_std), rescale the linear output layer so that new_std * net + new_mean
+    equals old_std * net + old_mean for every input: W' = W old_std / new_std, b' = (old_std b + old_mean -
+    new_mean) / new_std. Scalars (one run)."""
+    *hidden, last = params.mlp
+    ratio = old_std / new_std
+    head = Dense(kernel=last.kernel * ratio, bias=(old_std * last.bias + old_mean - new_mean) / new_std)
+    return ValueParams(mlp=(*hidden, head))

@@ -136,7 +136,8 @@ def load_policy(path: Path, run: int):
     if not 0 <= run < k:
         raise SystemExit(f"error: --run {run}: the checkpoint holds runs 0..{k - 1}")
     shape = SimpleNamespace(num_envs=k, observation_size=int(meta["observation_size"]),
-                            action_size=int(meta["action_size"]))
+                            action_size=int(meta["action_size"]),
+                            critic_observation_size=meta.get("critic_observation_size"))
     template = trpo.init_state(shape, config, k, int(meta["seed"]))
     state, step, meta, _ = ckpt.load(path, template)
     policy, norm = trpo.policy_of(state, run)
@@ -228,7 +229,7 @@ def simulate_drop(env, stash: dict, action: np.ndarray, up: np.ndarray) -> tuple
         force = 0.0 if i == 0 else sign * cfg.drop_force
         d.xfrc_applied[:] = 0.0
         d.xfrc_applied[body, :3] = force * up
-        for _ in range(cfg.substeps):
+        for _ in range(s.substeps):
             mujoco.mj_step(m, d)
         finite = finite and bool(np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
         pos = d.qpos[qadr:qadr + 3].copy()

@@ -6,6 +6,17 @@ episode left; action (2): force. Same contract as the grasp env: `reset(rng)`,
 step only), actions clipped to [-1, 1] by the env, a scalar time counter shared by the batch, and a `success`
 metric that is only meaningful at the last step. A zero policy never moves (return about -T); a learned
 closed-loop policy must steer with the goal it observes.
+
+Variants (all off by default, which is the original task):
+- ``time_limit``: the same dynamics as an endless task cut off at T: the end is a truncation (brax's convention,
+  ``info["truncation"]`` 1.0 on the last step, next to ``done``), and the observation drops the time left (6-D),
+  so that the task is stationary and its value function is the infinite-horizon one. A learner must bootstrap
+  with V(s_T) there; treating the cut as terminal makes the return depend on the time left, which the
+  observation does not hold.
+- ``goal_noise``: the observed goal carries fresh Gaussian noise of that std (m) every step (the reward uses the
+  true goal), as the grasp env's pose noise.
+- ``critic_obs``: ``info["critic_obs"]`` holds the noise-free observation, a privileged input for an asymmetric
+  critic (the grasp env's convention).
 """
 
 from __future__ import annotations
@@ -54,10 +65,13 @@ class PointMassEnv:
     # reset() also accepts per-env keys [B, 2]; the trainer then hands run k its own keys, so that K runs
     # batched in one env reproduce K separate runs exactly.
     per_env_reset_keys: bool = True
+    time_limit: bool = False
+    goal_noise: float = 0.0
+    critic_obs: bool = False
 
     @property
     def observation_size(self) -> int:
-        return 7
+        return 6 if self.time_limit else 7
 
     @property
     def action_size(self) -> int:
@@ -72,7 +86,13 @@ class PointMassEnv:
         )
         zeros = jnp.zeros((self.num_envs,))
         metrics = {"distance": self._distance(ps), "success": zeros}
-        return State(ps, self._obs(ps), zeros, jnp.zeros((self.num_envs,), bool), metrics, {})
+        info = {}
+        if self.goal_noise > 0:
+            info["rng"] = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+        obs, info = self._observe(ps, info)
+        if self.time_limit:
+            info["truncation"] = zeros
+        return State(ps, obs, zeros, jnp.zeros((self.num_envs,), bool), metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
         """action: [B, 2], unbounded (clipped here)."""
@@ -85,13 +105,30 @@ class PointMassEnv:
         done = jnp.broadcast_to(ps.t >= self.episode_length, dist.shape)
         success = (done & (dist < self.success_radius)).astype(jnp.float32)
         metrics = {"distance": dist, "success": success}
-        return state.replace(pipeline_state=ps, obs=self._obs(ps), reward=reward, done=done, metrics=metrics)
+        obs, info = self._observe(ps, dict(state.info))
+        if self.time_limit:
+            info["truncation"] = done.astype(jnp.float32)   # the end is a time limit, not a terminal state
+        return state.replace(pipeline_state=ps, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
 
-    def _obs(self, ps: PointMass) -> jax.Array:
+    def _observe(self, ps: PointMass, info: dict) -> tuple[jax.Array, dict]:
+        """(policy observation, info with the next noise keys and the privileged observation, if any)."""
+        obs = self._obs(ps, ps.goal)
+        if self.critic_obs:
+            info["critic_obs"] = obs
+        if self.goal_noise > 0:
+            keys = jax.vmap(jax.random.split)(info["rng"])              # [B, 2, 2]
+            noise = jax.vmap(lambda k: jax.random.normal(k, (2,)))(keys[:, 1])
+            info["rng"] = keys[:, 0]
+            obs = self._obs(ps, ps.goal + self.goal_noise * noise)
+        return obs, info
+
+    def _obs(self, ps: PointMass, goal: jax.Array) -> jax.Array:
+        if self.time_limit:
+            return jnp.concatenate([ps.pos, ps.vel, goal], axis=-1)
         # The fraction of the episode left makes the state Markov for the value function: the return-to-go
         # of a fixed-horizon episode depends on the steps remaining.
         left = jnp.broadcast_to(1.0 - ps.t / self.episode_length, ps.pos.shape[:1])[:, None]
-        return jnp.concatenate([ps.pos, ps.vel, ps.goal, left], axis=-1)
+        return jnp.concatenate([ps.pos, ps.vel, goal, left], axis=-1)
 
     @staticmethod
     def _distance(ps: PointMass) -> jax.Array:

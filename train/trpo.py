@@ -13,6 +13,13 @@ Env interface (any env, no import of mjx_grasp): `reset(rng) -> State`, `step(st
 Episodes have a fixed horizon: all envs reset together and `done` is True at step T. An env whose
 `per_env_reset_keys` is True also accepts per-env keys [B, 2] in `reset`.
 
+Termination vs truncation (brax's convention): `done` ends an episode; `State.info["truncation"]` [B] (optional,
+all zeros when absent) is 1.0 where it ended by a time limit rather than in a terminal state. GAE bootstraps a
+truncated end with V(s_T), the value of the state after the last step, and a terminated one with 0. The grasp
+env's end (the drop test) is a termination, and it reports no truncation. A privileged observation for an
+asymmetric critic (`TRPOConfig.asymmetric_critic`) may come in `State.info["critic_obs"]` [B, C]; the policy
+never sees it. docs/learner.md describes both and the learner's defaults.
+
 K independent runs (one policy per pre-grasp, Table I) train at once: the env holds B = K * M envs, envs
 k*M .. (k+1)*M - 1 belong to run k, and all learner state carries a leading K axis. The networks and the update
 are vmapped over K; the env is stepped once for the whole batch (never vmapped: its shared time counter must
@@ -44,7 +51,7 @@ from train import checkpoint as ckpt
 from train import networks as nets
 from train import sharding
 from train.cg import conjugate_gradient, fisher_vector_product
-from train.normalize import Normaliser, init_normaliser, normalise
+from train.normalize import Normaliser, ValueScale, init_normaliser, init_value_scale, normalise, update_value_scale
 from train.normalize import update as update_normaliser
 
 log = logging.getLogger(__name__)
@@ -67,6 +74,24 @@ class TRPOConfig:
     `line_search_steps`: step sizes 1, 1/2, ..., 1/2^9 are tried, as baselines' 10-pass loop; a step is accepted
     when the losses are finite, mean KL <= kl_tolerance * max_kl and the surrogate improved (strictly: baselines'
     `improve < 0` test also accepts an exactly unchanged surrogate, which only happens for a null step).
+    `line_search_shrink` (0.5, baselines' `stepsize *= .5`) is the factor between step sizes.
+
+    Options added for issue 18 (all default to the behaviour before them, which is baselines'; docs/learner.md):
+    `normalize_observations` (True): running mean/std normalisation and clipping of the inputs (False: raw).
+    `normalize_value_targets` (False): PopArt-style value-target normalisation (`normalize.ValueScale`): the
+        value net regresses (target - mean) / std of an exponential moving average (step `value_target_rate`
+        an iteration) of the targets' moments, its output layer rescaled whenever they move so that its
+        predictions are preserved. Value losses are then in these normalised units.
+    `asymmetric_critic` (False): the value network gets its own input and its own running normaliser: the env's
+        privileged `info["critic_obs"]` where it has one (the grasp env: the noise-free 44-D observation, link
+        forces included even in a -C run), else the policy's observation unmasked (obs_seen does not apply),
+        plus the fraction of the episode left (T - t) / T from the learner's own step counter. The policy's
+        input is unchanged.
+    `mean_last_action` (False): on an episode's last step, training rollouts send the policy's mean action
+        instead of a sample (the grasp env's drop test holds the last action). That step is then not a sample
+        of the policy and is left out of the surrogate (and of the advantage standardisation); see
+        `prepare_batch`.
+    `vf_epochs` x `vf_num_minibatches` is the number of Adam steps of the value fit an iteration (48).
     """
 
     max_kl: float = 0.001
@@ -89,16 +114,65 @@ class TRPOConfig:
     init_log_std: float = 0.0
     obs_clip: float = 5.0
     obs_var_floor: float = 1e-2
+    line_search_shrink: float = 0.5
+    normalize_observations: bool = True
+    normalize_value_targets: bool = False
+    value_target_rate: float = 0.1
+    asymmetric_critic: bool = False
+    mean_last_action: bool = False
 
+    def __post_init__(self) -> None:
+        def bad(name: str, want: str) -> ValueError:
+            return ValueError(f"TRPOConfig.{name} must be {want}, got {getattr(self, name)!r}")
+
+        for name in ("normalize_observations", "normalize_value_targets", "asymmetric_critic", "mean_last_action",
+                     "normalize_advantages"):
+            if not isinstance(getattr(self, name), bool):
+                raise bad(name, "a bool")
+        real = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)  # noqa: E731
+        if not (real(self.line_search_shrink) and 0.0 < self.line_search_shrink < 1.0):
+            raise bad("line_search_shrink", "in (0, 1)")
+        if not (real(self.value_target_rate) and 0.0 < self.value_target_rate <= 1.0):
+            raise bad("value_target_rate", "in (0, 1]")
+        if not real(self.init_log_std):
+            raise bad("init_log_std", "a finite number")
+        if not (real(self.max_kl) and self.max_kl > 0):
+            raise bad("max_kl", "> 0")
+        if not (real(self.vf_lr) and self.vf_lr > 0):
+            raise bad("vf_lr", "> 0")
+        for name in ("vf_epochs", "vf_num_minibatches", "line_search_steps", "cg_iters", "fvp_subsample"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise bad(name, "an int >= 1")
+        if self.vf_minibatch_size is not None and not (isinstance(self.vf_minibatch_size, int)
+                                                       and self.vf_minibatch_size >= 1):
+            raise bad("vf_minibatch_size", "None or an int >= 1")
+
+
+# OpenAI baselines' `trpo_mpi.learn()` defaults, spelled out so that they stay so whatever TRPOConfig's defaults
+# become (tests/test_learner.py checks them). The network sizes are the paper's (SPEC S1), not baselines' mlp.
+BASELINES = TRPOConfig(
+    max_kl=0.001, cg_iters=10, cg_damping=1e-2, gamma=0.99, lam=1.0, ent_coef=0.0, line_search_steps=10,
+    line_search_shrink=0.5, kl_tolerance=1.5, fvp_subsample=5, normalize_advantages=True, vf_lr=3e-4, vf_epochs=3,
+    init_log_std=0.0, normalize_observations=True, obs_clip=5.0, obs_var_floor=1e-2,
+    normalize_value_targets=False, asymmetric_critic=False, mean_last_action=False,
+)
 
 PRESETS: dict[str, TRPOConfig] = {
-    "baselines": TRPOConfig(),
+    "baselines": BASELINES,
     # The toy env's 12.8K-sample batches give low-variance gradients; a 10x larger trust region lets a CPU
     # demo learn in a few dozen iterations instead of hundreds. Everything else is baselines'.
     "toy": TRPOConfig(max_kl=0.01),
     # The CPU demo of the grasp task (train.cli's CPU default: 32 episodes an iteration, 10 iterations): 20x
     # baselines' trust region, so that the policy moves measurably in minutes. Not for paper-scale runs.
     "demo": TRPOConfig(max_kl=0.02),
+    # The issue-18 learner (docs/learner.md): a value fit that follows its targets (PopArt-style target
+    # normalisation, 10 epochs at Adam 1e-3 as baselines' MuJoCo vf_stepsize), an asymmetric critic (noise-free
+    # observation with the link forces, time left), baselines' MuJoCo max_kl 0.01 (what the GPU Table II runs
+    # used). Each choice was measured on the toy task only (docs/learner.md); benchmarks/learner_variants.py
+    # compares them on the grasp task.
+    "learner": TRPOConfig(max_kl=0.01, normalize_value_targets=True, vf_epochs=10, vf_lr=1e-3,
+                          asymmetric_critic=True),
 }
 
 
@@ -112,12 +186,18 @@ class TrainState:
     normaliser: Normaliser
     key: jax.Array  # [K, 2] uint32 PRNG keys, one stream per run
     iteration: jax.Array  # [] int32, completed iterations
+    # The value network's own input statistics (TRPOConfig.asymmetric_critic; None: it shares `normaliser`).
+    critic_normaliser: Normaliser | None = None
+    # Running scale of the value targets (TRPOConfig.normalize_value_targets; None: raw targets).
+    value_scale: ValueScale | None = None
 
 
 @struct.dataclass
 class Trajectory:
     """One batch of episodes, per run. obs: [K, T, M, D]; actions: [K, T, M, A]; others [K, T, M];
-    last_value: [K, M] (value of the state after the last step, used only if it is not terminal)."""
+    last_value: [K, M] (value of the state after the last step, used only if it is not terminal);
+    truncations: [K, T, M] (1: the episode ended by a time limit there; None: never); critic_obs: [K, T, M, C],
+    the asymmetric critic's raw inputs (None without one)."""
 
     obs: jax.Array
     actions: jax.Array
@@ -125,6 +205,8 @@ class Trajectory:
     dones: jax.Array
     values: jax.Array
     last_value: jax.Array
+    truncations: jax.Array | None = None
+    critic_obs: jax.Array | None = None
 
 
 @struct.dataclass
@@ -136,6 +218,8 @@ class Batch:
     advantages: jax.Array  # standardised if config.normalize_advantages
     returns: jax.Array  # GAE(lam) returns: value-function targets
     values: jax.Array  # values predicted during the rollout
+    critic_obs: jax.Array | None = None  # [K, N, C] the asymmetric critic's raw inputs, if any
+    weights: jax.Array | None = None  # [K, N] 1 / 0: sample in / out of the surrogate (None: all in)
 
 
 @struct.dataclass
@@ -163,14 +247,38 @@ def envs_per_run(env: Any, num_runs: int) -> int:
     return env.num_envs // num_runs
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2))
-def _init_run(obs_size: int, action_size: int, config: TRPOConfig, seed: jax.Array, seen: jax.Array) -> tuple:
-    """Learner state of one run (no run axis), everything but the iteration counter. seen: [obs_size]."""
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 5))
+def _init_run(obs_size: int, action_size: int, config: TRPOConfig, seed: jax.Array, seen: jax.Array,
+              critic_size: int = 0) -> tuple:
+    """Learner state of one run (no run axis), everything but the iteration counter. seen: [obs_size];
+    critic_size: the asymmetric critic's input size (0: the value network sees the policy's input)."""
     k_pi, k_v, k_loop = jax.random.split(jax.random.PRNGKey(seed), 3)
     policy = nets.init_policy(k_pi, obs_size, action_size, config.policy_hidden, config.init_log_std)
-    value = nets.init_value(k_v, obs_size, config.value_hidden)
-    norm = init_normaliser(obs_size, config.obs_clip, config.obs_var_floor, seen=seen)
-    return policy, value, _vf_optimizer(config).init(value), norm, k_loop
+    value = nets.init_value(k_v, critic_size or obs_size, config.value_hidden)
+    norm = init_normaliser(obs_size, config.obs_clip, config.obs_var_floor, seen=seen,
+                           enabled=config.normalize_observations)
+    critic_norm = None
+    if critic_size:
+        critic_norm = init_normaliser(critic_size, config.obs_clip, config.obs_var_floor,
+                                      enabled=config.normalize_observations)
+    scale = init_value_scale() if config.normalize_value_targets else None
+    return policy, value, _vf_optimizer(config).init(value), norm, k_loop, critic_norm, scale
+
+
+def critic_input_size(env: Any, config: TRPOConfig) -> int:
+    """Input size of the asymmetric critic: its source + 1 for the time left; 0 without an asymmetric critic.
+
+    The source's size is `env.critic_observation_size` where the env (or a shape-only stand-in, e.g. one built
+    from a checkpoint's meta, which records it) has that attribute, else read off the shapes of a traced reset:
+    the size of info["critic_obs"], or the observation's when there is none."""
+    if not config.asymmetric_critic:
+        return 0
+    source = getattr(env, "critic_observation_size", None)
+    if source is None:
+        shapes = jax.eval_shape(lambda keys: _reset(env, keys), jax.ShapeDtypeStruct((1, 2), jnp.uint32))
+        info = getattr(shapes, "info", None) or {}
+        source = info["critic_obs"].shape[-1] if "critic_obs" in info else env.observation_size
+    return int(source) + 1
 
 
 def check_obs_seen(obs_seen: Any, num_runs: int, obs_size: int) -> np.ndarray:
@@ -190,8 +298,12 @@ def init_state(env: Any, config: TRPOConfig, num_runs: int = 1, seed: int = 0, o
     zeroed after normalisation, `normalize.Normaliser.seen`); None: all of them.
     """
     envs_per_run(env, num_runs)
+    if config.mean_last_action and getattr(env, "episode_length", 2) < 2:
+        raise ValueError("mean_last_action needs episodes of >= 2 steps (the others are the policy's samples)")
     seen = check_obs_seen(obs_seen, num_runs, env.observation_size)
-    narrow = min(config.policy_hidden[0], config.value_hidden[0])
+    # An asymmetric critic has its own, unmasked input: only the policy's width matters then.
+    narrow = config.policy_hidden[0] if config.asymmetric_critic else min(config.policy_hidden[0],
+                                                                          config.value_hidden[0])
     if (seen == 0).any() and narrow < env.observation_size:
         # A [D, H] orthogonal kernel has orthonormal rows only if H >= D; then any subset of rows is distributed as
         # a smaller network's, which is what makes a run that sees less equal a network built without the inputs.
@@ -199,10 +311,12 @@ def init_state(env: Any, config: TRPOConfig, num_runs: int = 1, seed: int = 0, o
                          f"got {narrow}")
     # One compiled init called K times, not a vmapped one: the orthogonal init's QR compiles for seconds, and a
     # vmapped version would compile again for every K.
-    runs = [_init_run(env.observation_size, env.action_size, config, jnp.uint32(seed + k), jnp.asarray(seen[k]))
-            for k in range(num_runs)]
-    policy, value, opt_state, norm, keys = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
-    return TrainState(policy, value, opt_state, norm, keys, jnp.asarray(0, jnp.int32))
+    critic_size = critic_input_size(env, config)
+    runs = [_init_run(env.observation_size, env.action_size, config, jnp.uint32(seed + k), jnp.asarray(seen[k]),
+                      critic_size) for k in range(num_runs)]
+    policy, value, opt_state, norm, keys, critic_norm, scale = jax.tree_util.tree_map(
+        lambda *xs: jnp.stack(xs), *runs)
+    return TrainState(policy, value, opt_state, norm, keys, jnp.asarray(0, jnp.int32), critic_norm, scale)
 
 
 def select_run(state: TrainState, k: int) -> TrainState:
@@ -227,6 +341,29 @@ def _reset(env: Any, reset_keys: jax.Array) -> Any:
     return env.reset(reset_keys[0])
 
 
+def _scaled_value(value: nets.ValueParams, scale: ValueScale | None, nobs: jax.Array) -> jax.Array:
+    """V of normalised inputs for one run: the network's output, unnormalised by the value-target scale if any."""
+    v = nets.value(value, nobs)
+    return v if scale is None else v * scale.std + scale.mean
+
+
+def _critic_input(state: Any, t: jax.Array, horizon: int) -> jax.Array:
+    """The asymmetric critic's raw input [B, C]: info["critic_obs"] (else the observation) and the fraction of
+    the episode left, (T - t) / T for the state before step t (0 for the state after the last step)."""
+    info = getattr(state, "info", None) or {}
+    source = info["critic_obs"] if "critic_obs" in info else state.obs
+    left = jnp.full((source.shape[0], 1), (horizon - t) / horizon, jnp.float32)
+    return jnp.concatenate([source.astype(jnp.float32), left], axis=-1)
+
+
+def _truncation(state: Any) -> jax.Array:
+    """info["truncation"] as float [B]; zeros when the env reports none (every end is then a termination)."""
+    info = getattr(state, "info", None) or {}
+    if "truncation" in info:
+        return info["truncation"].astype(jnp.float32)
+    return jnp.zeros(state.done.shape, jnp.float32)
+
+
 def _episode(
     env: Any,
     policy: nets.PolicyParams,
@@ -235,15 +372,22 @@ def _episode(
     reset_keys: jax.Array,
     action_keys: jax.Array,
     deterministic: bool,
+    critic_normaliser: Normaliser | None = None,
+    value_scale: ValueScale | None = None,
+    mean_last_action: bool = False,
 ) -> tuple[Any, dict[str, jax.Array], tuple | None]:
     """Run one fixed-horizon episode on the whole batch.
 
     Returns (final env state, per-env episode sums {"return", metric names} [B], stacked per-step records
-    (obs [T, B, D], actions [T, B, A], rewards, dones, values [T, B]) or None when `value` is None).
+    (obs [T, B, D], actions [T, B, A], rewards, dones, truncations, values [T, B], and with a critic normaliser
+    the critic's raw inputs [T, B, C]) or None when `value` is None). `critic_normaliser` not None: the value
+    network is an asymmetric critic (its input `_critic_input`, its own statistics); `value_scale`: its output is
+    in normalised units. `mean_last_action`: the last step sends the mean action, not a sample.
     """
     k = reset_keys.shape[0]
     b, d, a = env.num_envs, env.observation_size, env.action_size
     m = b // k
+    horizon = env.episode_length
     state0 = _reset(env, reset_keys)
 
     def step(carry: tuple, t: jax.Array) -> tuple:
@@ -256,6 +400,8 @@ def _episode(
         else:
             noise = jax.vmap(lambda key: jax.random.normal(jax.random.fold_in(key, t), (m, a)))(action_keys)
             action = mean + jnp.exp(policy.log_std)[:, None, :] * noise
+            if mean_last_action:
+                action = jnp.where(t == horizon - 1, mean, action)
         action = action.reshape(b, a)
         nstate = env.step(state, action)
         sums = {"return": sums["return"] + nstate.reward} | {
@@ -263,12 +409,17 @@ def _episode(
         }
         if value is None:
             return (nstate, sums), None
-        v = jax.vmap(nets.value)(value, nobs).reshape(b)
-        return (nstate, sums), (state.obs, action, nstate.reward, nstate.done, v)
+        if critic_normaliser is None:
+            v = jax.vmap(_scaled_value)(value, value_scale, nobs).reshape(b)
+            return (nstate, sums), (state.obs, action, nstate.reward, nstate.done, _truncation(nstate), v)
+        cin = _critic_input(state, t, horizon)
+        ncin = jax.vmap(normalise)(critic_normaliser, cin.reshape(k, m, -1))
+        v = jax.vmap(_scaled_value)(value, value_scale, ncin).reshape(b)
+        return (nstate, sums), (state.obs, action, nstate.reward, nstate.done, _truncation(nstate), v, cin)
 
     zeros = jnp.zeros((b,), jnp.float32)
     sums0 = {"return": zeros} | {name: zeros for name in state0.metrics}
-    (final, sums), records = jax.lax.scan(step, (state0, sums0), jnp.arange(env.episode_length))
+    (final, sums), records = jax.lax.scan(step, (state0, sums0), jnp.arange(horizon))
     return final, sums, records
 
 
@@ -291,26 +442,41 @@ def rollout(
     normaliser: Normaliser,
     reset_keys: jax.Array,
     action_keys: jax.Array,
+    critic_normaliser: Normaliser | None = None,
+    value_scale: ValueScale | None = None,
+    mean_last_action: bool = False,
 ) -> tuple[Trajectory, Metrics]:
-    """Sample one batch of episodes with the stochastic policy (jit with static_argnums=0).
+    """Sample one batch of episodes with the stochastic policy (jit with static_argnums=0; `mean_last_action`
+    is a Python bool, static under the iteration's jit).
 
-    reset_keys, action_keys: [K, 2]. Returns the trajectory (layout in `Trajectory`) and per-run metrics [K].
+    reset_keys, action_keys: [K, 2]; critic_normaliser, value_scale: [K] (see `_episode`). Returns the trajectory
+    (layout in `Trajectory`) and per-run metrics [K].
     """
     k = reset_keys.shape[0]
     b, d = env.num_envs, env.observation_size
-    final, sums, records = _episode(env, policy, value, normaliser, reset_keys, action_keys, deterministic=False)
-    obs, actions, rewards, dones, values = sharding.shard_records(env, records)  # [T, B, ...] on the mesh, if any
+    final, sums, records = _episode(env, policy, value, normaliser, reset_keys, action_keys, deterministic=False,
+                                    critic_normaliser=critic_normaliser, value_scale=value_scale,
+                                    mean_last_action=mean_last_action)
+    records = sharding.shard_records(env, records)  # [T, B, ...] on the mesh, if any
+    obs, actions, rewards, dones, truncations, values = records[:6]
     t = env.episode_length
     # [T, B, ...] -> [K, T, M, ...]: run k owns the contiguous env block k*M .. (k+1)*M - 1.
     per_run = lambda x: jnp.moveaxis(x.reshape(t, k, b // k, *x.shape[2:]), 1, 0)  # noqa: E731
-    last_obs = jax.vmap(normalise)(normaliser, final.obs.reshape(k, b // k, d))
+    if critic_normaliser is None:
+        last_in, last_norm, critic_obs = final.obs.reshape(k, b // k, d), normaliser, None
+    else:
+        last_in = _critic_input(final, jnp.asarray(t), t).reshape(k, b // k, -1)
+        last_norm, critic_obs = critic_normaliser, per_run(records[6])
+    last_value = jax.vmap(_scaled_value)(value, value_scale, jax.vmap(normalise)(last_norm, last_in))
     traj = Trajectory(
         obs=per_run(obs),
         actions=per_run(actions),
         rewards=per_run(rewards.astype(jnp.float32)),
         dones=per_run(dones.astype(jnp.float32)),
         values=per_run(values),
-        last_value=jax.vmap(nets.value)(value, last_obs),
+        last_value=last_value,
+        truncations=per_run(truncations),
+        critic_obs=critic_obs,
     )
     return traj, _episode_metrics(env, k, final, sums)
 
@@ -319,23 +485,30 @@ def rollout(
 
 
 def gae(
-    rewards: jax.Array, values: jax.Array, last_value: jax.Array, dones: jax.Array, gamma: float, lam: float
+    rewards: jax.Array, values: jax.Array, last_value: jax.Array, dones: jax.Array, gamma: float, lam: float,
+    truncations: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """Generalised advantage estimation. rewards, values, dones: [T, M]; last_value: [M] -> (adv, returns) [T, M].
+    """Generalised advantage estimation. rewards, values, dones, truncations: [T, M]; last_value: [M]
+    -> (adv, returns) [T, M].
 
-    With lam = 1 (baselines' TRPO default) the advantage is the discounted return minus V; `done` marks a
-    terminal step (no bootstrap through it).
+    With lam = 1 (baselines' TRPO default) the advantage is the discounted return minus V. `done` ends an
+    episode: the lam-trace is cut there. A terminal end (done, not truncated) gets no bootstrap; a truncated one
+    (done and `truncations` 1: a time limit, brax's convention) is bootstrapped with the value of the state after
+    it: V(s_T) = last_value at the last step, values[t + 1] inside the batch (right for this module's envs,
+    which never reset within a rollout; an auto-resetting env would need the pre-reset state's value there).
+    truncations None: every end is terminal.
     """
-    nonterminal = 1.0 - dones
+    trunc = jnp.zeros_like(dones) if truncations is None else truncations
+    terminal = dones * (1.0 - trunc)
     next_values = jnp.concatenate([values[1:], last_value[None]], axis=0)
-    deltas = rewards + gamma * nonterminal * next_values - values
+    deltas = rewards + gamma * (1.0 - terminal) * next_values - values
 
     def back(acc: jax.Array, x: tuple) -> tuple:
-        delta, nt = x
-        acc = delta + gamma * lam * nt * acc
+        delta, continues = x
+        acc = delta + gamma * lam * continues * acc
         return acc, acc
 
-    _, adv = jax.lax.scan(back, jnp.zeros_like(last_value), (deltas, nonterminal), reverse=True)
+    _, adv = jax.lax.scan(back, jnp.zeros_like(last_value), (deltas, 1.0 - dones), reverse=True)
     return adv, adv + values
 
 
@@ -347,19 +520,40 @@ def _explained_variance(pred: jax.Array, target: jax.Array) -> jax.Array:
 def prepare_batch(config: TRPOConfig, normaliser: Normaliser, traj: Trajectory) -> tuple[Normaliser, Batch, Metrics]:
     """Update the observation statistics with the batch (before the update, as baselines) and build samples.
 
-    Returns (new normaliser [K], flattened batch, {"explained_variance": [K]}).
+    Returns (new normaliser [K], flattened batch, {"explained_variance": [K]}): the explained variance of the
+    returns by the rollout-time values, i.e. by the value function fitted on earlier batches (baselines'
+    `ev_tdlam_before`).
+
+    With `config.mean_last_action` the last step of every episode sent the mean action, which is not a sample of
+    the Gaussian policy: its likelihood ratio would be a density ratio at the mean, whose gradient pushes the
+    mean towards nothing in particular (the action equals the mean whatever the mean is). So that step gets
+    weight 0 in the surrogate and in the advantage standardisation (its reward still reaches the earlier
+    steps' returns and advantages, so the policy is credited for the held outcome through the actions that led
+    to it); its state stays in the KL constraint (the mean there is executed) and in the value fit.
     """
     normaliser = jax.vmap(update_normaliser)(normaliser, traj.obs)
     adv, ret = jax.vmap(functools.partial(gae, gamma=config.gamma, lam=config.lam))(
-        traj.rewards, traj.values, traj.last_value, traj.dones
+        traj.rewards, traj.values, traj.last_value, traj.dones, truncations=traj.truncations
     )
     k = adv.shape[0]
     flat = lambda x: x.reshape(k, -1, *x.shape[3:])  # noqa: E731
     adv, ret, values = flat(adv), flat(ret), flat(traj.values)
     ev = jax.vmap(_explained_variance)(values, ret)
+    weights = None
+    if config.mean_last_action:
+        weights = flat(jnp.ones_like(traj.rewards).at[:, -1].set(0.0))
     if config.normalize_advantages:
-        adv = (adv - adv.mean(axis=1, keepdims=True)) / (adv.std(axis=1, keepdims=True) + 1e-8)
-    batch = Batch(obs=flat(traj.obs), actions=flat(traj.actions), advantages=adv, returns=ret, values=values)
+        if weights is None:
+            adv = (adv - adv.mean(axis=1, keepdims=True)) / (adv.std(axis=1, keepdims=True) + 1e-8)
+        else:
+            total = weights.sum(axis=1, keepdims=True)
+            mu = (weights * adv).sum(axis=1, keepdims=True) / total
+            sd = jnp.sqrt((weights * (adv - mu) ** 2).sum(axis=1, keepdims=True) / total)
+            adv = weights * (adv - mu) / (sd + 1e-8)
+    elif weights is not None:
+        adv = weights * adv
+    batch = Batch(obs=flat(traj.obs), actions=flat(traj.actions), advantages=adv, returns=ret, values=values,
+                  critic_obs=None if traj.critic_obs is None else flat(traj.critic_obs), weights=weights)
     return normaliser, batch, {"explained_variance": ev}
 
 
@@ -374,10 +568,11 @@ def line_search(
     max_kl: float,
     kl_tolerance: float = 1.5,
     max_steps: int = 10,
+    shrink: float = 0.5,
 ) -> LineSearchResult:
     """Backtracking line search along `fullstep` from `theta` ([n]); losses(theta) -> (surrogate, mean KL).
 
-    Tries theta + fullstep / 2^i for i = 0 .. max_steps - 1 and takes the first with finite losses,
+    Tries theta + fullstep * shrink^i for i = 0 .. max_steps - 1 and takes the first with finite losses,
     KL <= kl_tolerance * max_kl and surrogate > surr_before; if none qualifies, returns `theta` unchanged.
     """
 
@@ -387,7 +582,7 @@ def line_search(
 
     def body(carry: tuple) -> tuple:
         i = carry[0]
-        candidate = theta + fullstep * (0.5**i)
+        candidate = theta + fullstep * (shrink**i)
         surr, kl = losses(candidate)
         improvement = surr - surr_before
         ok = jnp.isfinite(surr) & jnp.isfinite(kl) & (kl <= kl_tolerance * max_kl) & (improvement > 0)
@@ -408,9 +603,10 @@ def line_search(
 
 def _policy_update_one(
     config: TRPOConfig, policy: nets.PolicyParams, normaliser: Normaliser, obs: jax.Array, actions: jax.Array,
-    advantages: jax.Array,
+    advantages: jax.Array, weights: jax.Array | None = None,
 ) -> tuple[nets.PolicyParams, Metrics]:
-    """TRPO step for one run. obs: [N, D]; actions: [N, A]; advantages: [N]."""
+    """TRPO step for one run. obs: [N, D]; actions: [N, A]; advantages: [N]; weights: [N] of 1 / 0, the samples
+    in the surrogate (None: all; the KL always averages over every sample)."""
     nobs = normalise(normaliser, obs)
     theta0, unravel = ravel_pytree(policy)
     old_mean = jax.lax.stop_gradient(nets.policy_mean(policy, nobs))
@@ -422,7 +618,11 @@ def _policy_update_one(
     def surrogate(theta: jax.Array) -> jax.Array:
         p = unravel(theta)
         logp = nets.gaussian_log_prob(nets.policy_mean(p, nobs), p.log_std, actions)
-        gain = jnp.mean(jnp.exp(logp - old_logp) * advantages)
+        if weights is None:
+            gain = jnp.mean(jnp.exp(logp - old_logp) * advantages)
+        else:
+            # where, not a product: a left-out sample's ratio may overflow on a long trial step (inf * 0 = NaN)
+            gain = jnp.sum(jnp.where(weights > 0, jnp.exp(logp - old_logp) * advantages, 0.0)) / jnp.sum(weights)
         return gain + config.ent_coef * nets.gaussian_entropy(p.log_std)
 
     def mean_kl(theta: jax.Array, o: jax.Array, m_old: jax.Array) -> jax.Array:
@@ -443,7 +643,8 @@ def _policy_update_one(
     lagrange = jnp.sqrt(jnp.where(usable, shs, 1.0) / config.max_kl)
     fullstep = jnp.where(usable, stepdir / lagrange, 0.0)
     result = line_search(
-        losses, theta0, fullstep, surr_before, config.max_kl, config.kl_tolerance, config.line_search_steps
+        losses, theta0, fullstep, surr_before, config.max_kl, config.kl_tolerance, config.line_search_steps,
+        config.line_search_shrink,
     )
     info = {
         "kl": result.kl,
@@ -462,7 +663,7 @@ def policy_update(
 ) -> tuple[nets.PolicyParams, Metrics]:
     """One TRPO policy step per run, vmapped over K (jit with static_argnums=0). Metrics: [K] each."""
     return jax.vmap(functools.partial(_policy_update_one, config))(
-        policy, normaliser, batch.obs, batch.actions, batch.advantages
+        policy, normaliser, batch.obs, batch.actions, batch.advantages, batch.weights
     )
 
 
@@ -520,20 +721,51 @@ def fit_value(
 # ------------------------------------------------------------------------------------------ iteration
 
 
+def _check_state(config: TRPOConfig, state: TrainState) -> None:
+    """The state's optional parts must match the config's options (a state made by `init_state` with it)."""
+    for name, field in (("asymmetric_critic", "critic_normaliser"), ("normalize_value_targets", "value_scale")):
+        if getattr(config, name) != (getattr(state, field) is not None):
+            raise ValueError(f"TRPOConfig.{name} is {getattr(config, name)} but the train state "
+                             f"{'lacks' if getattr(config, name) else 'has'} a {field}: make it with "
+                             f"init_state(env, config)")
+
+
 def iteration(env: Any, config: TRPOConfig, state: TrainState) -> tuple[TrainState, Metrics]:
     """One full TRPO iteration for all K runs (jit with static_argnums=(0, 1)). Metrics: [K] each."""
+    _check_state(config, state)
     keys = jax.vmap(lambda k: jax.random.split(k, 4))(state.key)
     next_key, reset_keys, action_keys, vf_keys = keys[:, 0], keys[:, 1], keys[:, 2], keys[:, 3]
-    traj, metrics = rollout(env, state.policy, state.value, state.normaliser, reset_keys, action_keys)
+    traj, metrics = rollout(env, state.policy, state.value, state.normaliser, reset_keys, action_keys,
+                            critic_normaliser=state.critic_normaliser, value_scale=state.value_scale,
+                            mean_last_action=config.mean_last_action)
     normaliser, batch, batch_info = prepare_batch(config, state.normaliser, traj)
     batch = sharding.shard_samples(env, batch)  # [K, N, ...] split over the mesh, if any
     policy, policy_info = policy_update(config, state.policy, normaliser, batch)
     # The value targets and the advantages come from the rollout-time value function, so fitting after the
     # policy step (as baselines does) changes nothing for this iteration's update.
-    value, opt_state, value_info = fit_value(config, state.value, state.vf_opt_state, normaliser, batch, vf_keys)
-    new_state = TrainState(policy, value, opt_state, normaliser, next_key, state.iteration + 1)
+    value, scale = state.value, state.value_scale
+    if state.critic_normaliser is None:
+        critic_norm, critic_obs = normaliser, batch.obs
+    else:  # the critic's own statistics, updated with its inputs before the fit as the policy's are
+        critic_norm = jax.vmap(update_normaliser)(state.critic_normaliser, traj.critic_obs)
+        critic_obs = batch.critic_obs
+    targets, scale_info = batch.returns, {}
+    if scale is not None:
+        new_scale = jax.vmap(functools.partial(update_value_scale, rate=config.value_target_rate))(scale, batch.returns)
+        value = jax.vmap(nets.rescale_value_head)(value, scale.mean, scale.std, new_scale.mean, new_scale.std)
+        scale = new_scale
+        targets = (batch.returns - scale.mean[:, None]) / scale.std[:, None]
+        scale_info = {"value_target_mean": scale.mean, "value_target_std": scale.std}
+    value, opt_state, value_info = fit_value(config, value, state.vf_opt_state, critic_norm,
+                                             batch.replace(obs=critic_obs, returns=targets), vf_keys)
+    # In-sample explained variance after the fit (the one in batch_info is the value function's before it, on
+    # samples it has not been fitted to): a fit that cannot follow its targets shows here.
+    fitted = jax.vmap(_scaled_value)(value, scale, jax.vmap(normalise)(critic_norm, critic_obs))
+    value_info["explained_variance_fit"] = jax.vmap(_explained_variance)(fitted, batch.returns)
+    new_state = TrainState(policy, value, opt_state, normaliser, next_key, state.iteration + 1,
+                           None if state.critic_normaliser is None else critic_norm, scale)
     new_state = sharding.keep_replicated(env, new_state)  # as it came in, so that no later call recompiles
-    return new_state, metrics | batch_info | policy_info | value_info
+    return new_state, metrics | batch_info | policy_info | value_info | scale_info
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 3))
@@ -567,11 +799,13 @@ def act(
     return mean + jnp.exp(policy.log_std) * jax.random.normal(key, mean.shape)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 3))
-def _evaluate(env: Any, state: TrainState, key: jax.Array, deterministic: bool) -> dict[str, jax.Array]:
-    k = state.key.shape[0]
+@functools.partial(jax.jit, static_argnums=(0, 4))
+def _evaluate(env: Any, policy: nets.PolicyParams, normaliser: Normaliser, key: jax.Array,
+              deterministic: bool) -> dict[str, jax.Array]:
+    # Only the policy's parts of the state: one compile serves states whose critics differ.
+    k = policy.log_std.shape[0]
     reset_keys, action_keys = jax.vmap(lambda kk: jax.random.split(kk, 2))(jax.random.split(key, k)).swapaxes(0, 1)
-    final, sums, _ = _episode(env, state.policy, None, state.normaliser, reset_keys, action_keys, deterministic)
+    final, sums, _ = _episode(env, policy, None, normaliser, reset_keys, action_keys, deterministic)
     per_env = lambda x: x.reshape(k, -1)  # noqa: E731
     out = {"episode_return": per_env(sums["return"])}
     out |= {name: per_env(v.astype(jnp.float32)) for name, v in final.metrics.items()}
@@ -590,7 +824,7 @@ def evaluate(
     warning is logged when any episode has one: its outcome is then approximate).
     """
     key = jax.random.PRNGKey(0) if key is None else key
-    out = jax.device_get(_evaluate(env, state, key, deterministic))
+    out = jax.device_get(_evaluate(env, state.policy, state.normaliser, key, deterministic))
     over = np.asarray(out.get("broadphase_overflow_steps", 0.0))
     if np.any(over > 0):
         log.warning(
@@ -614,10 +848,28 @@ def _meta(env: Any, config: TRPOConfig, num_runs: int, seed: int, obs_seen: Any 
         "action_size": env.action_size,
         "episode_length": env.episode_length,
     }
+    if config.asymmetric_critic:   # only then (older meta stays as it was): a template needs the critic's size
+        meta["critic_observation_size"] = critic_input_size(env, config) - 1
     seen = check_obs_seen(obs_seen, num_runs, env.observation_size)
     if (seen == 0).any():      # only then: checkpoints of runs that see everything keep their old meta
         meta["obs_unseen"] = [np.flatnonzero(row == 0).tolist() for row in seen]
     return meta
+
+
+# TRPOConfig fields added after checkpoints were first written (issue 18, 2026-12-15). Their defaults are what
+# every run before them did, so a checkpoint whose saved config lacks them was written by a run with the defaults.
+ADDED_CONFIG_FIELDS = ("line_search_shrink", "normalize_observations", "normalize_value_targets",
+                       "value_target_rate", "asymmetric_critic", "mean_last_action")
+
+
+def upgrade_meta(saved_meta: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint's meta with the config fields it predates (ADDED_CONFIG_FIELDS) at their defaults."""
+    config = saved_meta.get("config")
+    if not isinstance(config, dict):
+        return saved_meta
+    defaults = {f.name: f.default for f in dataclasses.fields(TRPOConfig)}
+    missing = {name: defaults[name] for name in ADDED_CONFIG_FIELDS if name not in config}
+    return saved_meta if not missing else {**saved_meta, "config": {**config, **missing}}
 
 
 def _resume(
@@ -630,11 +882,18 @@ def _resume(
     path = ckpt.latest(directory)
     if path is None:
         return None
-    state, step, saved_meta, history = ckpt.load(path, template)
+    # Settings first (a run with other options has another state structure; say so, not which leaf differs).
+    _, saved_meta, _, _ = ckpt.read(path)
+    saved_meta = upgrade_meta(saved_meta)
     # json round trip: tuples in the config come back as lists.
-    if json.loads(json.dumps(meta, sort_keys=True)) != saved_meta:
-        diff = {k: (saved_meta.get(k), v) for k, v in json.loads(json.dumps(meta)).items() if saved_meta.get(k) != v}
+    now = json.loads(json.dumps(meta, sort_keys=True))
+    if now != saved_meta:
+        diff = {k: (saved_meta.get(k), v) for k, v in now.items() if saved_meta.get(k) != v and k != "config"}
+        saved_config, config = saved_meta.get("config") or {}, now["config"]
+        diff |= {f"config.{k}": (saved_config.get(k), v) for k, v in config.items() if saved_config.get(k) != v}
+        diff |= {k: (v, None) for k, v in saved_meta.items() if k not in now}
         raise ckpt.CheckpointError(f"{path}: written by a run with other settings (saved, now): {diff}")
+    state, step, _, history = ckpt.load(path, template)
     if int(state.iteration) != step:
         raise ckpt.CheckpointError(f"{path}: holds iteration {int(state.iteration)}, named {step}")
     log.info("resuming from %s (iteration %d)", path, step)
@@ -661,8 +920,8 @@ def train(
     """Train `num_runs` independent policies on `env` until `iterations` iterations are complete in total.
 
     log_fn(i, metrics) is called on the host after iteration i (0-based), metrics[name]: [K] numpy arrays.
-    Checkpoints (policy, value, optimiser, normaliser, RNG keys, iteration counter and the history so far) are
-    written atomically to `checkpoint_dir` every `checkpoint_every` iterations and at the end; with `resume`, the
+    Checkpoints (policy, value, optimiser, normaliser(s), value-target scale if any, RNG keys, iteration counter
+    and the history so far) are written atomically to `checkpoint_dir` every `checkpoint_every` iterations and at the end; with `resume`, the
     latest one is continued exactly (a damaged or mismatching one raises CheckpointError). Up to
     `iterations_per_call` iterations run in one jitted call (fewer host round trips; calls never straddle a
     checkpoint). `mesh` (train.sharding.make_mesh; None: one device) splits the env batch over its devices, the

@@ -1,0 +1,224 @@
+"""Physics backends of the env: MJX's JAX implementation and MJX's warp implementation (MuJoCo Warp).
+
+Both step a sub-batch of ``b`` scenes of one object and expose the same five operations, so ``env.py`` does not
+branch on the backend:
+
+- ``forward(d)``: kinematics, contacts and constraint forces of one freshly placed scene (``mjx.forward``; the
+  env vmaps it over the sub-batch);
+- ``steps(d, n)``: ``n`` physics steps; returns the data and ``[b]`` bool "this scene's step was not exact"
+  (a pair that may touch was culled, or a contact or constraint buffer overflowed);
+- ``select(mask, old, new)``: per-scene rollback (``where(mask, old, new)``) of the scene state (on warp a
+  rolled-back scene reports zero link forces: warp keeps no per-scene copy of its contacts);
+- ``link_forces(d, palm_rot)``: the object's force on each sensing link, ``[b, 9, 3]`` N, palm frame;
+- ``model`` / ``template``: the device model and one scene's initial data.
+
+The warp implementation keeps one contact buffer for the whole sub-batch (``naconmax`` contacts, each tagged with
+its world) and a per-scene constraint buffer of ``njmax`` rows; it only creates contacts for pairs that touch
+and solves only the rows that exist (MJX-JAX solves every pair's slots). Its buffers are sized from
+``WarpSizes`` and checked after every physics step through MuJoCo Warp's per-world overflow bits.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+
+from mjx_grasp import broadphase
+from mjx_grasp import contacts as contacts_lib
+
+IMPLS = ("jax", "warp")
+
+
+@dataclasses.dataclass(frozen=True)
+class WarpSizes:
+    """Buffer sizes of the warp backend, per scene. Overflow of either is flagged, never silent."""
+
+    # Slots a scene in the sub-batch's shared buffer (b * contacts). MuJoCo Warp first writes every broad-phase
+    # candidate pair into a buffer of this size, then the contacts: 0 takes the scene's pair count, which no
+    # candidate list can exceed (a pair making several contacts while most others are candidates is flagged).
+    contacts: int = 0
+    # Constraint rows a scene: 4 a contact (pyramidal, condim 3), plus equality and limit rows. Settled grasps use
+    # 17-39 (issue 17's MuJoCo Warp measurement); overflow is flagged.
+    rows: int = 160
+
+    def validate(self) -> None:
+        if self.contacts < 0 or self.rows < 1:
+            raise ValueError(f"warp sizes need contacts >= 0 and rows >= 1, got {self}")
+
+
+def check_impl(impl: str) -> None:
+    if impl not in IMPLS:
+        raise ValueError(f"unknown physics implementation {impl!r}: expected one of {IMPLS}")
+    if impl == "warp" and not warp_available():
+        raise ValueError("impl='warp' needs warp-lang (pip install 'mjx-grasp[warp]' or 'warp-lang>=1.15')")
+
+
+def warp_available() -> bool:
+    try:
+        import warp  # noqa: F401
+    except (ImportError, RuntimeError):
+        return False
+    return True
+
+
+def make(mj_model: mujoco.MjModel, batch: int, impl: str = "jax", sizes: WarpSizes = WarpSizes()):
+    """The backend of one object's scene for a sub-batch of ``batch`` scenes."""
+    check_impl(impl)
+    return JaxBackend(mj_model) if impl == "jax" else WarpBackend(mj_model, batch, sizes)
+
+
+def _where(mask: jax.Array, old: jax.Array, new: jax.Array) -> jax.Array:
+    m = mask.reshape(mask.shape + (1,) * (new.ndim - 1))
+    return jnp.where(m, old, new)
+
+
+class JaxBackend:
+    """MJX's JAX implementation, with the segment-aware broad phase where the scene asks for one."""
+
+    impl = "jax"
+
+    def __init__(self, mj_model: mujoco.MjModel):
+        self.mj_model = mj_model
+        self.model = mjx.put_model(mj_model)
+        self.template = mjx.make_data(self.model)
+        self.culled = broadphase.max_pairs(mj_model) >= 0
+
+    def forward(self, d: mjx.Data) -> mjx.Data:
+        return broadphase.forward(self.model, d)
+
+    def steps(self, d: mjx.Data, n: int) -> tuple[mjx.Data, jax.Array]:
+        step = jax.vmap(broadphase.step, in_axes=(None, 0))
+        over = jnp.zeros(d.qpos.shape[0], bool)
+        if not self.culled:
+            return jax.lax.fori_loop(0, n, lambda _, x: step(self.model, x), d), over
+        count = jax.vmap(broadphase.overflow, in_axes=(None, 0))
+
+        def body(_, carry):
+            x, over = carry
+            x = step(self.model, x)
+            return x, over | (count(self.model, x) > 0)
+        return jax.lax.fori_loop(0, n, body, (d, over))
+
+    def select(self, mask: jax.Array, old: mjx.Data, new: mjx.Data) -> mjx.Data:
+        return jax.tree.map(lambda o, x: _where(mask, o, x), old, new)
+
+    def link_forces(self, d: mjx.Data, geom_link: jax.Array, palm_rot: jax.Array) -> jax.Array:
+        return jax.vmap(contacts_lib.link_forces, in_axes=(None, 0, None, 0))(self.model, d, geom_link, palm_rot)
+
+
+@contextlib.contextmanager
+def _quiet_fd1():
+    """Silence C-level stdout (warp's kernel-cache banner) while warp initialises."""
+    try:
+        fd = os.dup(1)
+    except OSError:
+        yield
+        return
+    with open(os.devnull, "w") as null:
+        os.dup2(null.fileno(), 1)
+        try:
+            yield
+        finally:
+            os.dup2(fd, 1)
+            os.close(fd)
+
+
+# MuJoCo Warp's overflow bits that mean a step was not exact (contacts or rows dropped). The solver's
+# iteration-limit bits are not among them: 2 Newton iterations is the scenes' setting (scene.py), not an error.
+_INEXACT_BITS = 1 | 2 | 4 | 8 | 16 | 32 | 128   # NEFC, NJMAX_NNZ, BROADPHASE, NARROWPHASE, CCD, HFIELD, NVMAX
+
+
+class WarpBackend:
+    """MJX's warp implementation: contacts and constraint rows only for what touches."""
+
+    impl = "warp"
+
+    def __init__(self, mj_model: mujoco.MjModel, batch: int, sizes: WarpSizes):
+        sizes.validate()
+        import warp
+        from mujoco.mjx.warp import types as mjxw_types
+        from mujoco.mjx.warp import ffi as mjxw_ffi
+        warp.config.quiet = True
+        with _quiet_fd1(), contextlib.redirect_stdout(io.StringIO()):
+            warp.init()
+        self.mj_model = mj_model
+        self.batch = batch
+        self.njmax = sizes.rows
+        self.naconmax = batch * (sizes.contacts or max(mj_model.npair, 1))
+        model = mjx.put_model(mj_model, impl="warp")
+        # warn_overflow prints from inside kernels on every overflow; the env reads the overflow bits instead.
+        self.model = model.replace(opt=model.opt.replace(_impl=model.opt._impl.replace(warn_overflow=0)))
+        self.template = mjx.make_data(mj_model, impl="warp", naconmax=self.naconmax, njmax=self.njmax)
+        batched = mjxw_types._BATCH_DIM["Data"]  # which Data fields carry a per-scene axis (contacts do not)
+        leaves = jax.tree_util.tree_flatten_with_path(self.template)[0]
+        self._batched = tuple(batched.get(mjxw_ffi.tree_path_to_attr_str(p), True) for p, _ in leaves)
+
+    def forward(self, d: mjx.Data) -> mjx.Data:
+        d = d.tree_replace({"_impl.overflow": jnp.zeros_like(d._impl.overflow)})
+        return mjx.forward(self.model, d)
+
+    def steps(self, d: mjx.Data, n: int) -> tuple[mjx.Data, jax.Array]:
+        step = jax.vmap(mjx.step, in_axes=(None, 0))
+        # The overflow bits are sticky until a reset: clear them so that they describe these n steps only.
+        d = d.tree_replace({"_impl.overflow": jnp.zeros_like(d._impl.overflow)})
+        d = jax.lax.fori_loop(0, n, lambda _, x: step(self.model, x), d)
+        return d, self.inexact(d)
+
+    def inexact(self, d: mjx.Data) -> jax.Array:
+        """``[b]`` bool: a contact or row was dropped in the steps since the bits were cleared, or (after
+        ``forward``, which sets no bits) by the last collision pass."""
+        w = d._impl
+        shared = (w.ncollision[0] > self.naconmax) | (w.nacon[0] > self.naconmax)
+        return ((w.overflow & _INEXACT_BITS) != 0) | shared | (w.nefc > self.njmax)
+
+    def select(self, mask: jax.Array, old: mjx.Data, new: mjx.Data) -> mjx.Data:
+        """Roll back the per-scene fields. The shared contact buffer stays the new step's, so a rolled-back
+        scene's constraint forces are zeroed: its link forces read 0 rather than mixing two states."""
+        o_leaves, tdef = jax.tree.flatten(old)
+        n_leaves = jax.tree.leaves(new)
+        out = [_where(mask, o, x) if b else x for o, x, b in zip(o_leaves, n_leaves, self._batched)]
+        d = jax.tree.unflatten(tdef, out)
+        return d.tree_replace({"_impl.efc__force": _where(mask, 0.0, d._impl.efc__force)})
+
+    def link_forces(self, d: mjx.Data, geom_link: jax.Array, palm_rot: jax.Array) -> jax.Array:
+        """``[b, 9, 3]`` N, palm frame, from the shared contact buffer and each scene's constraint forces."""
+        w = d._impl
+        c = jnp.arange(w.contact__geom.shape[0])
+        addr = w.contact__efc_address[:, 0]                       # first pyramid row of each contact, per scene
+        valid = (c < w.nacon[0]) & (addr >= 0) & (w.contact__dim == 3)
+        world = jnp.where(valid, w.contact__worldid, 0)
+        f_rows = w.efc__force                                      # [b, njmax]
+
+        def row(k):  # force of pyramid edge k of every contact (0 where the row is past njmax)
+            a = addr + k
+            ok = valid & (a < self.njmax)
+            return jnp.where(ok, f_rows[world, jnp.clip(a, 0, self.njmax - 1)], 0.0)
+
+        p = [row(k) for k in range(4)]
+        mu = w.contact__friction
+        # MuJoCo's pyramid decoding (mj_contactForce): normal = sum of the edges, tangent i = (e_2i - e_2i+1) mu_i.
+        f_contact = jnp.stack([p[0] + p[1] + p[2] + p[3] - w.contact__adhesion,
+                               (p[0] - p[1]) * mu[:, 0], (p[2] - p[3]) * mu[:, 1]], axis=-1)
+        f_contact = jnp.where(valid[:, None], f_contact, 0.0)
+        f_world = jnp.einsum("cij,ci->cj", w.contact__frame, f_contact)  # force on geom[1] from geom[0]
+        geoms = w.contact__geom
+        link1, link0 = geom_link[geoms[:, 1]], geom_link[geoms[:, 0]]
+        n = contacts_lib.NUM_LINKS
+        seg1 = jnp.where(valid & (link1 >= 0), world * n + link1, self.batch * n)   # overflow bin at the end
+        seg0 = jnp.where(valid & (link0 >= 0), world * n + link0, self.batch * n)
+        per = (jax.ops.segment_sum(f_world, seg1, self.batch * n + 1)
+               - jax.ops.segment_sum(f_world, seg0, self.batch * n + 1))[:-1].reshape(self.batch, n, 3)
+        return jnp.einsum("bkj,bji->bki", per, palm_rot)             # R^T f per link
+
+
+def backend_of(impl: str) -> Any:
+    """The backend class of ``impl`` (for isinstance checks in tests)."""
+    return {"jax": JaxBackend, "warp": WarpBackend}[impl]

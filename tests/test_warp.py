@@ -1,0 +1,132 @@
+"""The warp physics backend (MJX's warp implementation, MuJoCo Warp) on warp's CPU device.
+
+Pinned here: its link forces against C MuJoCo's ``mj_contactForce`` on every object, the env's observation
+layout, force signs and drop-test verdicts against the JAX backend, buffer overflow flagged, and the errors of a
+bad or unavailable ``impl``. Warp compiles its kernels on first use (minutes on a cold cache; then cached).
+"""
+
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_grasp import backend, contacts, env as env_lib, objects, pregrasps, scene
+
+if not backend.warp_available():
+    if os.environ.get("CI"):
+        pytest.fail("warp-lang is not installed: CI installs the 'warp' extra (.ci/run)", pytrace=False)
+    pytest.skip("warp-lang is not installed (pip install -e '.[warp]')", allow_module_level=True)
+
+N_STATES = 4
+
+
+def _closed_states(name: str):
+    """C MuJoCo: the first test pre-grasps closed at full flexion torque for 0.3 s (mid-closing and settled)."""
+    obj, grasps = objects.load(name), pregrasps.load(name)
+    m = scene.build(obj, scene.SceneConfig())
+    idx = scene.index(m)
+    pos, quat = grasps.object_pose_in_hand()
+    states, forces = [], []
+    for i in grasps.split("test")[:N_STATES]:
+        d = mujoco.MjData(m)
+        d.qpos[idx.spread_qpos] = grasps.spread[i]
+        d.qpos[idx.object_qpos:idx.object_qpos + 3] = pos[i]
+        d.qpos[idx.object_qpos + 3:idx.object_qpos + 7] = quat[i]
+        d.ctrl[:] = [1.0, 1.0, 1.0, 0.0]
+        for _ in range(150):
+            mujoco.mj_step(m, d)
+        mujoco.mj_forward(m, d)
+        states.append(np.concatenate([d.qpos, d.qvel, d.ctrl, d.qacc_warmstart]))
+        forces.append(contacts.link_forces_c(m, d, idx.geom_link, d.site_xmat[idx.palm_site]))
+    return m, idx, np.stack(states), np.stack(forces)
+
+
+@pytest.mark.parametrize("name", objects.OBJECTS)
+def test_link_forces_match_c_mujoco(name):
+    m, idx, states, forces_c = _closed_states(name)
+    be = backend.make(m, N_STATES, "warp")
+    nq, nv, nu = m.nq, m.nv, m.nu
+
+    @jax.jit
+    def forces(x):
+        def place(s):
+            return be.template.replace(qpos=s[:nq], qvel=s[nq:nq + nv], ctrl=s[nq + nv:nq + nv + nu],
+                                       qacc_warmstart=s[nq + nv + nu:])
+        d = jax.vmap(lambda s: be.forward(place(s)))(x)
+        palm = d.site_xmat[:, idx.palm_site].reshape(-1, 3, 3)
+        return be.link_forces(d, jnp.asarray(idx.geom_link), palm), be.inexact(d)
+
+    f, inexact = forces(jnp.asarray(states, jnp.float32))
+    f = np.asarray(f)
+    assert not np.any(np.asarray(inexact))
+    scale = np.linalg.norm(forces_c.reshape(N_STATES, -1), axis=1)
+    assert np.sum(scale > 5.0) >= 2, "the closing should grip in at least two of the states"
+    err = np.linalg.norm((f - forces_c).reshape(N_STATES, -1), axis=1)
+    # Measured (2026-12-15, CPU): 0-2 % of the total force on every object; MJX-JAX differs by up to 36 %
+    # (tape) on such states, because it generates other contacts for mesh pieces (docs/physics.md).
+    assert np.all(err <= 0.03 * np.maximum(scale, 1.0)), (err, scale)
+
+
+@pytest.fixture(scope="module")
+def rollouts():
+    """The donut's hand-made pre-grasps, 8 control steps of full-torque closing, then the drop test, per impl."""
+    obj = objects.load("donut")
+    grasps = pregrasps.handmade(obj)
+    out = {}
+    for impl in backend.IMPLS:
+        cfg = env_lib.make_config("tiny", num_envs=len(grasps), episode_steps=8, drop_duration=0.2, impl=impl)
+        env = env_lib.GraspEnv([obj], [grasps], cfg)
+        action = jnp.tile(jnp.array([1.0, 1.0, 1.0, 0.0]), (env.num_envs, 1))
+
+        @jax.jit
+        def run(rng, env=env, action=action):
+            s = env.reset_to(rng, jnp.arange(env.num_envs))
+
+            def body(s, _):
+                s = env.step(s, action)
+                return s, s.obs
+            return jax.lax.scan(body, s, None, length=env.episode_length)
+        out[impl] = (env, *run(jax.random.PRNGKey(0)))
+    return out
+
+
+def test_env_warp_matches_jax_layout_signs_and_verdicts(rollouts):
+    env_j, final_j, obs_j = rollouts["jax"]
+    env_w, final_w, obs_w = rollouts["warp"]
+    assert obs_w.shape == obs_j.shape and env_w.observation_size == env_j.observation_size
+    # Joint angles, object pose and twist: the same layout and nearly the same values.
+    np.testing.assert_allclose(np.asarray(obs_w)[..., :4], np.asarray(obs_j)[..., :4], atol=0.05)
+    fj = np.asarray(obs_j)[..., env_lib.STATE_SIZE:].reshape(*obs_j.shape[:2], 9, 3)
+    fw = np.asarray(obs_w)[..., env_lib.STATE_SIZE:].reshape(*obs_w.shape[:2], 9, 3)
+    both = (np.linalg.norm(fj, axis=-1) > 1.0) & (np.linalg.norm(fw, axis=-1) > 1.0)
+    assert both.sum() >= 10, "the closings should load several links"
+    cos = np.sum(fj * fw, -1)[both] / (np.linalg.norm(fj, axis=-1) * np.linalg.norm(fw, axis=-1))[both]
+    assert np.median(cos) > 0.95 and np.mean(cos > 0.7) > 0.9
+    np.testing.assert_array_equal(np.asarray(final_w.metrics["success"]), np.asarray(final_j.metrics["success"]))
+    assert np.all(np.asarray(final_w.metrics["broadphase_overflow"]) == 0)
+    assert np.all(np.asarray(final_w.metrics["unstable"]) == 0)
+
+
+def test_too_small_contact_buffer_is_flagged():
+    m, idx, states, _ = _closed_states("drill")
+    nq = m.nq
+    for contacts, expect in ((1, True), (0, False)):
+        be = backend.make(m, N_STATES, "warp", backend.WarpSizes(contacts=contacts))
+        d = jax.jit(jax.vmap(lambda q, be=be: be.forward(be.template.replace(qpos=q))))(
+            jnp.asarray(states[:, :nq], jnp.float32))
+        d = d.replace(ctrl=jnp.tile(jnp.array([1.0, 1.0, 1.0, 0.0]), (N_STATES, 1)))
+        _, inexact = jax.jit(lambda d, be=be: be.steps(d, 2))(d)
+        assert bool(np.any(np.asarray(inexact))) == expect, contacts
+
+
+def test_bad_impl_is_a_clear_error(monkeypatch):
+    with pytest.raises(ValueError, match="unknown physics implementation"):
+        env_lib.make_config("tiny", impl="cuda")
+    with pytest.raises(ValueError, match="warp sizes"):
+        env_lib.make_config("tiny", impl="warp", warp_rows=0)
+    monkeypatch.setattr(backend, "warp_available", lambda: False)
+    with pytest.raises(ValueError, match="warp-lang"):
+        env_lib.make_config("tiny", impl="warp")
