@@ -92,7 +92,8 @@ def run_variant(a: argparse.Namespace, name: str, eval_env, eval_ids) -> dict:
     envs, config = parse_variant(name)
     if a.num_envs is not None:
         envs = a.num_envs
-    env = make_env(tuple(a.objects), contacts=a.contacts, pose_noise=a.noise, preset=a.preset, num_envs=envs)
+    env = make_env(tuple(a.objects), contacts=a.contacts, pose_noise=a.noise, preset=a.preset, num_envs=envs,
+                   impl=a.impl)
     steps_per_iteration = env.num_envs * env.episode_length
     mesh = sharding.make_mesh(1)
     senv = sharding.shard_env(env, mesh)
@@ -165,6 +166,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--num-envs", type=int, default=None, help="envs a policy for every variant (overrides e<N>)")
     p.add_argument("--eval-max", type=int, default=0, help="first N test pre-grasps an object only (0: all)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--impl", default="jax", help="physics: jax or warp (env.EnvConfig.impl)")
     p.add_argument("--out", default="runs/learner_variants")
     a = p.parse_args(argv)
     if not a.budget_s > 0:
@@ -187,7 +189,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"learner variants on {'+'.join(a.objects)} ({a.preset} preset, contacts={a.contacts}, "
           f"noise={a.noise}), {a.budget_s:.0f} s each, device {device}", flush=True)
     eval_env, eval_ids = evaluation.split_env(a.objects, "test", a.contacts, a.noise, a.preset,
-                                              max_per_object=a.eval_max or None)
+                                              max_per_object=a.eval_max or None, impl=a.impl)
     results = []
     record = {"device": device, "args": vars(a), "variants": results}
     for name in a.variants:

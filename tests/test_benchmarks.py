@@ -23,7 +23,7 @@ def test_throughput_tiny(tmp_path, capsys):
     rows = throughput.main(["--tiny", "--objects", "donut", "--out", str(out)])
     engines = {r["engine"] for r in rows}
     assert any(e.startswith("mjx") for e in engines) and any(e.startswith("c-rollout") for e in engines)
-    assert all(r["env_steps_per_s"] > 0 and r["physics_steps_per_s"] == pytest.approx(5 * r["env_steps_per_s"])
+    assert all(r["env_steps_per_s"] > 0 and r["physics_steps_per_s"] == pytest.approx(r["substeps"] * r["env_steps_per_s"])
                for r in rows)
     saved = json.loads(out.read_text())
     assert saved["rows"] and "device:" in saved["header"]

@@ -72,12 +72,14 @@ def test_link_forces_match_c_mujoco(name):
 
 @pytest.fixture(scope="module")
 def rollouts():
-    """The donut's hand-made pre-grasps, 8 control steps of full-torque closing, then the drop test, per impl."""
+    """The donut's hand-made pre-grasps, 30 control steps of full-torque closing, then the 2 x 0.5 s drop test,
+    per impl. (Shorter closings leave grasps unsettled at the drop test: with 8 steps and a 0.2 s test two of the
+    ten displacements sit within 2 mm of the 2.5 cm radius and the backends' round-off decides them.)"""
     obj = objects.load("donut")
     grasps = pregrasps.handmade(obj)
     out = {}
     for impl in backend.IMPLS:
-        cfg = env_lib.make_config("tiny", num_envs=len(grasps), episode_steps=8, drop_duration=0.2, impl=impl)
+        cfg = env_lib.make_config("tiny", num_envs=len(grasps), episode_steps=30, drop_duration=0.5, impl=impl)
         env = env_lib.GraspEnv([obj], [grasps], cfg)
         action = jnp.tile(jnp.array([1.0, 1.0, 1.0, 0.0]), (env.num_envs, 1))
 
@@ -97,15 +99,20 @@ def test_env_warp_matches_jax_layout_signs_and_verdicts(rollouts):
     env_j, final_j, obs_j = rollouts["jax"]
     env_w, final_w, obs_w = rollouts["warp"]
     assert obs_w.shape == obs_j.shape and env_w.observation_size == env_j.observation_size
-    # Joint angles, object pose and twist: the same layout and nearly the same values.
-    np.testing.assert_allclose(np.asarray(obs_w)[..., :4], np.asarray(obs_j)[..., :4], atol=0.05)
+    # The same layout and nearly the same joint angles: over the first 5 steps in every scene, over the whole
+    # closing in the held ones (a grasp that slips off is chaotic: two backends' round-off part it by ~0.05 rad).
+    held = np.asarray(final_j.metrics["success"]) > 0
+    np.testing.assert_allclose(np.asarray(obs_w)[:5, :, :4], np.asarray(obs_j)[:5, :, :4], atol=0.02)
+    np.testing.assert_allclose(np.asarray(obs_w)[:, held, :4], np.asarray(obs_j)[:, held, :4], atol=0.02)
     fj = np.asarray(obs_j)[..., env_lib.STATE_SIZE:].reshape(*obs_j.shape[:2], 9, 3)
     fw = np.asarray(obs_w)[..., env_lib.STATE_SIZE:].reshape(*obs_w.shape[:2], 9, 3)
     both = (np.linalg.norm(fj, axis=-1) > 1.0) & (np.linalg.norm(fw, axis=-1) > 1.0)
     assert both.sum() >= 10, "the closings should load several links"
     cos = np.sum(fj * fw, -1)[both] / (np.linalg.norm(fj, axis=-1) * np.linalg.norm(fw, axis=-1))[both]
     assert np.median(cos) > 0.95 and np.mean(cos > 0.7) > 0.9
-    np.testing.assert_array_equal(np.asarray(final_w.metrics["success"]), np.asarray(final_j.metrics["success"]))
+    success = np.asarray(final_j.metrics["success"])
+    assert 0 < success.sum() < len(success), "the batch should hold some grasps and drop others"
+    np.testing.assert_array_equal(np.asarray(final_w.metrics["success"]), success)
     assert np.all(np.asarray(final_w.metrics["broadphase_overflow"]) == 0)
     assert np.all(np.asarray(final_w.metrics["unstable"]) == 0)
 
