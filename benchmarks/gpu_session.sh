@@ -16,7 +16,7 @@ if [ "${SKIP_SETUP:-0}" = 1 ]; then mkdir -p "$OUT"; else
   . benchmarks/gpu_setup.sh
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 fi; nproc
-w() { grep -v "Failed to import\|^Warp \|CUDA Toolkit\|Devices:\|\"cuda:0\"\|\"cpu\"\|Kernel cache\|root/.cache\|/tmp/warp_cache" | tee -a "$OUT/$1"; }
+w() { grep -v "^Module \|Failed to import\|^Warp \|CUDA Toolkit\|Devices:\|\"cuda:0\"\|\"cpu\"\|Kernel cache\|root/.cache\|/tmp/warp_cache" | tee -a "$OUT/$1"; }
 OBJS=${OBJS:-donut bottle hammer drill tape}
 # Physics score of every test pre-grasp (31 noisy closings of the paper's 10 s episode + drop test, as stored), one process an object, in the
 # background beside anything already started; waits for all, then brings the scored pre-grasp files back.
@@ -85,7 +85,7 @@ warp)
   # on. Needs warp-lang in /tmp/site (benchmarks/gpu_warp.sh). Warp's kernels compile on first use (~160 s on a
   # fresh H100) into WARP_CACHE_PATH, which stays on a warm machine.
   export WARP_CACHE_PATH=/tmp/warp_cache XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
-  timeout 330 python3 benchmarks/throughput.py --objects drill --impls warp --batch-sizes 16384 65536 131072 \
+  timeout 330 python3 benchmarks/throughput.py --objects drill --impls warp --batch-sizes 65536 131072 \
     --steps 20 --repeats 2 --out $OUT/throughput_warp_drill.json 2>&1 | w throughput_warp.log
   timeout $((470 - SECONDS)) python3 benchmarks/throughput.py --objects hammer donut bottle tape --impls warp \
     --batch-sizes 65536 --steps 20 --repeats 2 --out $OUT/throughput_warp.json 2>&1 | w throughput_warp.log

@@ -58,7 +58,9 @@ def check_impl(impl: str) -> None:
     if impl not in IMPLS:
         raise ValueError(f"unknown physics implementation {impl!r}: expected one of {IMPLS}")
     if impl == "warp" and not warp_available():
-        raise ValueError("impl='warp' needs warp-lang (pip install 'mjx-grasp[warp]' or 'warp-lang>=1.15')")
+        import mjx_grasp
+        why = "; ".join(getattr(mjx_grasp, "WARP_IMPORT_MESSAGES", ())) or "warp not importable"
+        raise ValueError(f"impl='warp' needs warp-lang (pip install -e '.[warp]'): {why}")
 
 
 def warp_available() -> bool:

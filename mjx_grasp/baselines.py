@@ -386,6 +386,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--max-pregrasps", type=int, default=None,
                     help="use only the first K pre-grasps of each split (CPU-sized runs)")
     ap.add_argument("--batch", type=int, default=4096, help="most scenes in one jitted rollout")
+    ap.add_argument("--impl", default="jax", choices=("jax", "warp"), help="physics (docs/physics.md)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the score's pose noise")
     ap.add_argument("--pregrasp-dir", default=None, help="pre-grasp files (default assets/pregrasps)")
     ap.add_argument("--out", default="results/baselines", help="folder for table.md, baselines.csv/json")
@@ -402,6 +403,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         jax.config.update("jax_compilation_cache_dir", args.jax_cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     overrides = {} if args.episode_steps is None else {"episode_steps": args.episode_steps}
+    if args.impl != "jax":
+        overrides["impl"] = args.impl
     t_all = time.perf_counter()
     rows = []
     for name in names:

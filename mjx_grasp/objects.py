@@ -791,12 +791,120 @@ def _orient_outward(mesh: trimesh.Trimesh) -> trimesh.Trimesh | None:
     return trimesh.Trimesh(vertices=mesh.vertices, faces=faces, process=False)
 
 
+def _non_manifold(mesh: trimesh.Trimesh) -> tuple[int, int]:
+    """(edges shared by more than two faces, vertices whose faces form more than one fan) of a merged mesh.
+
+    A vertex's corners (face, vertex) are linked through the faces' shared edges; a manifold vertex's corners
+    form one fan (a disk, or a half-disk on an open boundary), so more than one linked group is a pinch point
+    such as two cones touching tip to tip.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    faces = np.asarray(mesh.faces, np.int64)
+    n_f = len(faces)
+    # Each face's three edges, undirected, with the face and the two corners (face-local indices) they join.
+    k0, k1 = np.array([0, 1, 2]), np.array([1, 2, 0])
+    a, b = faces[:, k0].ravel(), faces[:, k1].ravel()
+    face = np.repeat(np.arange(n_f), 3)
+    corner_a = (face * 3 + np.tile(k0, n_f))
+    corner_b = (face * 3 + np.tile(k1, n_f))
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    swap = a > b
+    c_lo, c_hi = np.where(swap, corner_b, corner_a), np.where(swap, corner_a, corner_b)
+    key = lo * (int(faces.max()) + 1) + hi
+    order = np.argsort(key, kind="stable")
+    key, c_lo, c_hi = key[order], c_lo[order], c_hi[order]
+    _, start, count = np.unique(key, return_index=True, return_counts=True)
+    bad_edges = int(np.sum(count > 2))
+    # Link the corners at both ends of every edge shared by exactly two faces.
+    two = start[count == 2]
+    rows = np.concatenate([c_lo[two], c_hi[two]])
+    cols = np.concatenate([c_lo[two + 1], c_hi[two + 1]])
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * n_f, 3 * n_f))
+    _, label = connected_components(graph, directed=False)
+    vertex = faces.ravel()
+    fans = np.unique(np.stack([vertex, label]), axis=1)[0]
+    bad_vertices = int(np.sum(np.bincount(fans) > 1))
+    return bad_edges, bad_vertices
+
+
+def _segments_cross(p0: np.ndarray, p1: np.ndarray, tri: np.ndarray, eps: float) -> np.ndarray:
+    """[P] bool: segment p0 -> p1 ([P, 3]) crosses the interior of triangle tri ([P, 3, 3]) (Moller-Trumbore)."""
+    d = p1 - p0
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    h = np.cross(d, e2)
+    det = np.einsum("pk,pk->p", e1, h)
+    ok = np.abs(det) > 1e-18
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = p0 - tri[:, 0]
+    u = np.einsum("pk,pk->p", s, h) * inv
+    q = np.cross(s, e1)
+    v = np.einsum("pk,pk->p", d, q) * inv
+    t = np.einsum("pk,pk->p", e2, q) * inv
+    return ok & (u > eps) & (v > eps) & (u + v < 1 - eps) & (t > eps) & (t < 1 - eps)
+
+
+def _self_intersections(mesh: trimesh.Trimesh, chunk: int = 200_000) -> int:
+    """Pairs of faces that share no vertex and cross each other (an edge of one pierces the other).
+
+    Candidates are the pairs whose bounding boxes overlap (sweep along x, then y and z), checked exactly in
+    chunks. Coplanar overlaps are not detected (they do not arise in meshes of a solid's surface).
+    """
+    faces = np.asarray(mesh.faces, np.int64)
+    tri = np.asarray(mesh.vertices, np.float64)[faces]
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    eps = 1e-9
+    order = np.argsort(lo[:, 0], kind="stable")
+    lo, hi, tri, faces = lo[order], hi[order], tri[order], faces[order]
+    end = np.searchsorted(lo[:, 0], hi[:, 0], side="right")   # faces j > i with lo_x[j] <= hi_x[i]
+    count = np.maximum(end - np.arange(len(faces)) - 1, 0)
+    found, i0 = 0, 0
+    while i0 < len(faces):
+        cum = np.cumsum(count[i0:])
+        i1 = i0 + max(1, int(np.searchsorted(cum, chunk, side="right")))
+        i = np.repeat(np.arange(i0, i1), count[i0:i1])
+        j = i + 1 + (np.arange(len(i)) - np.repeat(np.cumsum(count[i0:i1]) - count[i0:i1], count[i0:i1]))
+        i0 = i1
+        keep = np.all((lo[j, 1:] <= hi[i, 1:]) & (lo[i, 1:] <= hi[j, 1:]), axis=1)
+        i, j = i[keep], j[keep]
+        shared = (faces[i][:, :, None] == faces[j][:, None, :]).any(axis=(1, 2))
+        i, j = i[~shared], j[~shared]
+        if not len(i):
+            continue
+        hit = np.zeros(len(i), bool)
+        for a, b in ((i, j), (j, i)):
+            for k in range(3):
+                hit |= _segments_cross(tri[a, k], tri[a, (k + 1) % 3], tri[b], eps)
+        found += int(hit.sum())
+    return found
+
+
+def check_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike = "mesh") -> None:
+    """Refuse a surface that cannot bound a solid, with a one-line reason: non-manifold edges or vertices, or
+    faces that cross each other (two overlapping closed parts exported as one mesh, a folded surface). Run on
+    the merged mesh before anything computes its mass properties, which would be silently wrong for these."""
+    edges, vertices = _non_manifold(mesh)
+    if edges or vertices:
+        raise ValueError(f"{path}: mesh is non-manifold ({edges} edges shared by more than two faces, {vertices} "
+                         f"vertices where separate surfaces touch); repair or remesh it (each edge between exactly "
+                         f"two faces) first")
+    crossing = _self_intersections(mesh)
+    if crossing:
+        raise ValueError(f"{path}: mesh is self-intersecting ({crossing} pairs of faces cross each other, e.g. "
+                         f"overlapping parts exported as one mesh); union the parts (a mesh editor's boolean "
+                         f"union) or remesh it first")
+
+
 def from_mesh(path: str | os.PathLike, mass: float, name: str | None = None, max_pieces: int = 8,
               max_hull_vertices: int = 32, friction: float = 0.6, threshold: float = 0.05) -> ObjectModel:
     """An ObjectModel from a user's mesh file (OBJ/STL/PLY, metres), via CoACD convex decomposition.
 
-    The mesh must be watertight after trimesh's fill_holes; it is recentred to its COM (uniform density giving
-    `mass` kg), axes unchanged. `threshold` is CoACD's concavity threshold (smaller: more, tighter pieces).
+    The mesh must be manifold and free of crossing faces (`check_mesh`, before anything else is computed from it)
+    and watertight after trimesh's fill_holes; it is recentred to its COM (uniform density giving `mass` kg), axes
+    unchanged. `threshold` is CoACD's concavity threshold (smaller: more, tighter pieces). Train on it with
+    ``python -m train.trpo --mesh FILE --mass KG``, or ``make_env(model, pregrasps=[pregrasps.generate(model)])``;
+    `save_mesh_model` / `load_mesh_model` keep it.
     """
     try:
         import coacd
@@ -808,6 +916,7 @@ def from_mesh(path: str | os.PathLike, mass: float, name: str | None = None, max
         raise ValueError(f"max_hull_vertices must be in [4, {MAX_MESH_VERTICES}], got {max_hull_vertices}")
     mesh = _read_mesh(path)
     mesh = trimesh.Trimesh(vertices=mesh.vertices, faces=mesh.faces, process=True)  # merge duplicate vertices
+    check_mesh(mesh, path)   # non-manifold or self-intersecting: refused before any mass property
     if not mesh.is_watertight:
         mesh = _fill_holes(mesh)
         if not mesh.is_watertight:
@@ -854,6 +963,42 @@ def from_mesh(path: str | os.PathLike, mass: float, name: str | None = None, max
                  max(float(np.linalg.norm(p.vertices, axis=1).max()) for p in pieces))
     return ObjectModel(name=name, pieces=tuple(pieces), mass=float(mass), inertia=inertia, visual=visual,
                        surface_points=surface, radius=radius, friction=float(friction))
+
+
+def save_mesh_model(model: ObjectModel, directory: str | os.PathLike) -> list[Path]:
+    """Write a `from_mesh` model as ``<directory>/object.json`` and ``arrays.npz`` (the built-in objects' file
+    layout, `write_assets`), so that a training on it can be resumed or rendered without decomposing again."""
+    meta, arrays = _to_files(model)
+    meta["generator"] = "mjx_grasp.objects.from_mesh"
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    jp, npz = d / "object.json", d / "arrays.npz"
+    jp.write_text(json.dumps(meta, indent=1) + "\n")
+    np.savez_compressed(npz, **arrays)
+    return [jp, npz]
+
+
+def load_mesh_model(directory: str | os.PathLike) -> ObjectModel:
+    """Read what `save_mesh_model` wrote (ValueError naming the folder if it is incomplete or corrupted)."""
+    d = Path(directory)
+    jp, npz = d / "object.json", d / "arrays.npz"
+    try:
+        meta = json.loads(jp.read_text())
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"format version {meta.get('format_version')!r}, expected {FORMAT_VERSION}")
+        with np.load(npz, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        pieces = tuple(Piece(str(e["name"]), "mesh", np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(0),
+                             np.asarray(arrays[e["vertices"]], np.float64)) for e in meta["pieces"])
+        if any(e["kind"] != "mesh" for e in meta["pieces"]):
+            raise ValueError("a from_mesh model holds mesh pieces only")
+        visual = trimesh.Trimesh(vertices=arrays["visual_vertices"], faces=arrays["visual_faces"], process=False)
+        return ObjectModel(name=str(meta["name"]), pieces=pieces, mass=float(meta["mass"]),
+                           inertia=np.asarray(arrays["inertia"], np.float64).reshape(3, 3), visual=visual,
+                           surface_points=np.asarray(arrays["surface_points"], np.float64),
+                           radius=float(meta["radius"]), friction=float(meta["friction"]))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, zipfile.BadZipFile, EOFError) as e:
+        raise ValueError(f"mesh object in {d} is missing or corrupted ({type(e).__name__}: {e})") from e
 
 
 # ----------------------------------------------------------------------------------------------------------------

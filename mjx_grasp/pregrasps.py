@@ -212,13 +212,29 @@ def save(pset: PregraspSet, asset_dir: str | os.PathLike | None = None) -> Path:
     return path
 
 
+def restore_hint(name: str, asset_dir: str | os.PathLike | None = None) -> str:
+    """How to get a damaged pre-grasp file back. The shipped files carry physics scores from a GPU pass (see
+    ``meta["score"]``), which regenerating alone would drop: restore them from git, or regenerate *and* re-score."""
+    from mjx_grasp.objects import OBJECTS
+
+    if name not in OBJECTS:   # a user mesh's pre-grasps (train.cli --mesh): made from the mesh, not scored
+        return "regenerate them from the mesh: `python -m train.trpo --mesh MESH` (a new --out)"
+    score = (f"python -m mjx_grasp.baselines --objects {name} --compute-scores --score-split test --skip-ct"
+             + ("" if asset_dir is None else f" --pregrasp-dir {asset_dir}"))
+    regen = f"python -m mjx_grasp.pregrasps --objects {name}" + ("" if asset_dir is None else f" --out {asset_dir}")
+    if asset_dir is None or Path(asset_dir).resolve() == DEFAULT_ASSET_DIR.resolve():
+        rel = path_of(name).relative_to(DEFAULT_ASSET_DIR.parents[1])
+        return (f"restore the shipped file with `git checkout -- {rel}` (its physics scores took a GPU pass to "
+                f"compute), or regenerate and re-score it: `{regen}`, then `{score}` (the scores need a GPU)")
+    return f"regenerate and re-score it: `{regen}`, then `{score}` (the scores need a GPU)"
+
+
 def load(name: str, asset_dir: str | os.PathLike | None = None) -> PregraspSet:
     """Read the stored pre-grasps of object ``name`` (from ``<asset_dir>/<name>.npz``, default assets/pregrasps)."""
     path = path_of(name, asset_dir)
+    hint = restore_hint(name, asset_dir)
     if not path.is_file():
-        raise FileNotFoundError(f"pre-grasp file {path} is missing; generate it with `{GENERATE_CMD}` "
-                                f"(or `python -m mjx_grasp.pregrasps --objects {name}`)")
-    hint = f"regenerate it with `python -m mjx_grasp.pregrasps --objects {name}`"
+        raise FileNotFoundError(f"pre-grasp file {path} is missing; {hint}")
     try:
         with np.load(path, allow_pickle=False) as z:
             files = set(z.files)
@@ -237,7 +253,8 @@ def load(name: str, asset_dir: str | os.PathLike | None = None) -> PregraspSet:
     except _VersionError as e:
         raise ValueError(str(e)) from None
     except (ValueError, KeyError, TypeError, OSError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
-        raise ValueError(f"corrupted pre-grasp file {path}: {type(e).__name__}: {e}; {hint}") from e
+        why = " ".join(f"{type(e).__name__}: {e}".split())   # one line, whatever the reader said
+        raise ValueError(f"corrupted pre-grasp file {path} ({why}); {hint}") from e
     if pset.object != name:
         raise ValueError(f"pre-grasp file {path} holds object {pset.object!r}, expected {name!r}; {hint}")
     if pset.train.dtype != bool:

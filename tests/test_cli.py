@@ -1,66 +1,32 @@
-"""`python -m train.trpo` end to end on a tiny config: outputs, test evaluation, exact resume, bad flags."""
+"""`python -m train.trpo`'s flags and inputs, checked before anything compiles: bad flags, an unusable --out, a
+--resume without a checkpoint, a damaged pre-grasp file, the help text, a quiet import. End-to-end trainings
+(outputs, resume, fall-back, a user's mesh) are in test_reliability.py."""
 
-import csv
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from train import cli
 
-TINY = ["--objects", "donut", "--preset", "tiny", "--num-envs", "4", "--no-progress", "--checkpoint-every", "1"]
+TINY = ["--objects", "donut", "--preset", "tiny", "--num-envs", "4", "--no-progress", "--checkpoint-every", "1",
+        "--fixed-pregrasps", "0"]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def fast_compile():
-    """XLA's fast-compile mode for this module's tiny trainings (as `train.experiments --quick` uses it): about
-    half the compile time of each program on CPU, and compile is nearly all of a tiny run. Restored afterwards,
-    since pytest-xdist runs other test files in the same process."""
-    import jax
+@pytest.fixture
+def no_training(monkeypatch):
+    """cli.run replaced by a recorder: a test that reaches it without meaning to fails, and nothing compiles."""
+    calls = []
 
-    before = jax.config.read("jax_disable_most_optimizations")
-    jax.config.update("jax_disable_most_optimizations", True)
-    yield
-    jax.config.update("jax_disable_most_optimizations", before)
-
-
-@pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory):
-    out = tmp_path_factory.mktemp("full")
-    summary = cli.main(TINY + ["--iterations", "3", "--eval-max", "16", "--time-limit", "100000", "--out", str(out)])
-    return out, summary
-
-
-@pytest.mark.slow
-def test_cli_writes_checkpoint_csv_plot_and_eval(uninterrupted):
-    out, summary = uninterrupted
-    for name in ("args.json", "metrics.csv", "learning_curve.png", "eval.json", "eval.md", "summary.json"):
-        assert (out / name).stat().st_size > 0, name
-    assert list((out / "checkpoints").iterdir())
-    assert list((out / "tb").iterdir())
-    rows = list(csv.DictReader(open(out / "metrics.csv")))
-    assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
-    assert {"success", "episode_return", "kl", "env/reward/drop/last"} <= set(rows[0])
-    (res,) = json.loads((out / "eval.json").read_text())
-    assert res["object"] == "donut" and res["n"] == 16  # the first 16 test pre-grasps, once each
-    assert 0 <= res["ci95_low"] <= res["success_rate"] <= res["ci95_high"] <= 1
-    # the untrained policy is evaluated on the same pre-grasps, for the "before -> after" line
-    (before,) = summary["test_untrained"]
-    assert before["n"] == res["n"] and before["object"] == res["object"]
-    assert summary["iterations_done"] == 3   # --time-limit not reached
-
-
-@pytest.mark.slow
-def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
-    full, _ = uninterrupted
-    cli.main(TINY + ["--iterations", "2", "--out", str(tmp_path), "--no-eval"])
-    cli.main(["--resume", str(tmp_path), "--iterations", "3", "--no-eval"])
-    a = list(csv.DictReader(open(full / "metrics.csv")))
-    b = list(csv.DictReader(open(tmp_path / "metrics.csv")))
-    assert len(a) == len(b) == 3
-    for ra, rb in zip(a, b):
-        for key in ("episode_return", "success", "kl", "value_loss", "entropy"):
-            np.testing.assert_allclose(float(ra[key]), float(rb[key]), rtol=1e-6, atol=1e-7, err_msg=key)
+    def fake_run(a):
+        calls.append(a)
+        return {}
+    monkeypatch.setattr(cli, "run", fake_run)
+    return calls
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -71,9 +37,143 @@ def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
     (["--objects", "donut", "drill", "--num-envs", "3"], "multiple of the number of objects"),
     (["--objects", "donut", "drill", "--num-runs", "2"], "--num-runs > 1 needs a single object"),
     (["--max-pairs", "-2"], "--max-pairs must be -1"),
+    (["--num-envs", "48", "--fixed-pregrasps", "32"], "must be a multiple of it"),
+    (["--start-fresh"], "--start-fresh goes with --resume"),
+    (["--mesh", "x.obj", "--objects", "drill"], "leave out --objects"),
+    (["--mass", "0.2"], "go with --mesh"),
 ])
-def test_bad_flags_fail_fast(argv, message, capsys):
+def test_bad_flags_fail_fast(argv, message, capsys, no_training):
     with pytest.raises(SystemExit) as e:
         cli.main(argv + ["--out", "/nonexistent/never-written"])
     assert e.value.code == 2
     assert message in capsys.readouterr().err
+    assert not no_training
+
+
+def test_help_is_generated_from_the_defaults_the_code_uses(capsys, monkeypatch, no_training, tmp_path):
+    """Issue 20: --help said the CPU default is 16 envs while the code used 32."""
+    monkeypatch.setitem(cli.CPU_DEFAULTS, "num_envs", 24)
+    monkeypatch.setitem(cli.CPU_DEFAULTS, "fixed_pregrasps", 8)
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "parallel episodes per run (CPU 24, GPU 4096)" in text
+    assert f"(CPU {cli.CPU_DEFAULTS['iterations']}, GPU {cli.GPU_DEFAULTS['iterations']})" in text
+    assert "16" not in text.split("--num-envs")[1].split("--iterations")[0]
+    cli.main(["--out", str(tmp_path / "x")])     # and the same dict is what a CPU run resolves to
+    (a,) = no_training
+    assert (a.num_envs, a.fixed_pregrasps, a.iterations) == (24, 8, cli.CPU_DEFAULTS["iterations"])
+
+
+def _unusable_outs(tmp_path):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    ro = tmp_path / "read_only"
+    ro.mkdir()
+    ro.chmod(0o555)
+    ro_out = ro / "run"
+    try:   # root writes into a 0555 folder anyway: then use a place the kernel refuses to everyone
+        (ro / "probe").mkdir()
+        (ro / "probe").rmdir()
+        ro_out = Path("/sys/mjx-grasp-test/run")
+    except OSError:
+        pass
+    return {"existing file": (a_file, "exists and is not a directory"),
+            "below a file": (a_file / "run", "is a file, not a directory"),
+            "read-only": (ro_out, "cannot write there")}
+
+
+@pytest.mark.parametrize("case", ["existing file", "below a file", "read-only"])
+def test_unusable_out_is_one_line_before_any_compile(case, tmp_path, capsys, no_training):
+    out, reason = _unusable_outs(tmp_path)[case]
+    with pytest.raises(SystemExit) as e:
+        cli.main(TINY + ["--out", str(out)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(out) in err[0] and reason in err[0], err
+    assert not no_training      # refused in flag resolution: no env built, nothing compiled
+
+
+def test_resume_without_checkpoint_is_an_error_unless_start_fresh(tmp_path, capsys, no_training):
+    """Issue 20: `--resume DIR` with no checkpoint silently trained from iteration 0 and overwrote summary.json."""
+    run = tmp_path / "run"
+    run.mkdir()
+    args = {"objects": ["donut"], "preset": "tiny", "num_envs": 4, "trpo_preset": "demo", "contacts": True,
+            "noise": False, "num_runs": 1, "seed": 0, "fixed_pregrasps": 0, "eval": False, "max_kl": None}
+    (run / "args.json").write_text(json.dumps(args))
+    (run / "summary.json").write_text('{"earlier": true}')
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--resume", str(run)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert str(run) in err and "no checkpoint" in err and "--start-fresh" in err
+    assert not no_training and json.loads((run / "summary.json").read_text()) == {"earlier": True}
+    cli.main(["--resume", str(run), "--start-fresh", "--eval"])
+    (a,) = no_training
+    assert a.resume == str(run) and a.resume_from is None and a.num_envs == 4
+    assert a.eval is True        # a steering flag given anew counts, even at its default value
+    assert a.max_kl is None      # a saved None keeps its meaning ("the preset's"), not the CPU default
+
+
+def _corrupt_copy(tmp_path, monkeypatch, how):
+    from mjx_grasp import pregrasps
+
+    shipped = pregrasps.path_of("donut")
+    assets = tmp_path / "assets" / "pregrasps"
+    assets.mkdir(parents=True)
+    data = bytearray(shipped.read_bytes())
+    if how == "truncated":
+        data = data[: len(data) // 2]
+    else:   # one flipped byte in the middle of the arrays: only the content hash (or zip CRC) can tell
+        data[len(data) // 2] ^= 0xFF
+    (assets / "donut.npz").write_bytes(bytes(data))
+    monkeypatch.setattr(pregrasps, "DEFAULT_ASSET_DIR", assets)
+
+
+@pytest.mark.parametrize("how", ["truncated", "flipped"])
+def test_corrupted_pregrasp_file_is_one_line_with_a_restore_hint(how, tmp_path, monkeypatch, capsys, no_training):
+    from mjx_grasp import pregrasps
+
+    _corrupt_copy(tmp_path, monkeypatch, how)
+    with pytest.raises(SystemExit) as e:
+        cli.main(TINY + ["--out", str(tmp_path / "out")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert "donut.npz" in err[0]
+    # how to get the scored file back, not just "regenerate" (which would drop the physics scores)
+    assert "git checkout -- assets/pregrasps/donut.npz" in err[0]
+    assert "--compute-scores" in err[0] and "python -m mjx_grasp.pregrasps --objects donut" in err[0]
+    assert not no_training
+    with pytest.raises(ValueError) as info:     # the Python API says the same, in one line
+        pregrasps.load("donut")
+    assert "\n" not in str(info.value) and "git checkout" in str(info.value)
+
+
+def test_import_prints_nothing_without_warp():
+    """Issue 20: `import mjx_grasp` printed "Failed to import warp" twice (mujoco.mjx, warp not installed)."""
+    hide_warp = "import sys; sys.modules['warp'] = None; "     # as if warp were not installed
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    control = subprocess.run([sys.executable, "-c", hide_warp + "import mujoco.mjx"], capture_output=True,
+                             text=True, env=env, timeout=120)
+    assert "Failed to import warp" in control.stdout    # the message this test is about does come from mjx
+    ours = subprocess.run([sys.executable, "-c", hide_warp + "import mjx_grasp, sys; "
+                           "print(len(mjx_grasp.WARP_IMPORT_MESSAGES), file=sys.stderr)"],
+                          capture_output=True, text=True, env=env, timeout=120)
+    assert ours.returncode == 0, ours.stderr
+    assert ours.stdout == "" and "Failed to import" not in ours.stderr, (ours.stdout, ours.stderr)
+    assert ours.stderr.strip().splitlines()[-1] == "2"     # both lines were seen, and held back
+
+
+def test_make_env_says_how_to_use_an_object_model():
+    """Issue 20: `make_env(("mug",))` after `objects.from_mesh(...)` said only "unknown object"."""
+    import dataclasses
+
+    from mjx_grasp import make_env, objects
+
+    with pytest.raises(ValueError, match="ObjectModel"):
+        make_env(("mug",))
+    mug = dataclasses.replace(objects.load("donut"), name="mug")
+    with pytest.raises(ValueError, match="pregrasps=") as e:   # a model has no stored pre-grasps
+        make_env(mug)
+    assert "'mug'" in str(e.value) and "pregrasps.generate" in str(e.value)

@@ -24,6 +24,7 @@ class SplitResult:
     n: int                      # pre-grasps evaluated
     successes: int
     success_ids: tuple[int, ...]
+    contacts: float | None = None  # mean sensing links (of 9) touching the object after the last control step
 
     @property
     def rate(self) -> float:
@@ -35,19 +36,27 @@ class SplitResult:
 
     def as_dict(self) -> dict:
         lo, hi = self.ci
-        return {"object": self.object, "split": self.split, "n": self.n, "successes": self.successes,
-                "success_rate": self.rate, "ci95_low": lo, "ci95_high": hi}
+        out = {"object": self.object, "split": self.split, "n": self.n, "successes": self.successes,
+               "success_rate": self.rate, "ci95_low": lo, "ci95_high": hi}
+        if self.contacts is not None:
+            out["contacts"] = self.contacts
+        return out
 
 
-def split_env(objects: Sequence[str], split: str, contacts: bool, pose_noise: bool, preset: str,
-              pad: int = 16, max_per_object: int | None = None,
+def split_env(objects: Sequence[str | objects_lib.ObjectModel], split: str, contacts: bool, pose_noise: bool,
+              preset: str, pad: int = 16, max_per_object: int | None = None,
+              pregrasp_sets: Sequence[pregrasps_lib.PregraspSet] | None = None,
+              ids: Sequence[np.ndarray] | None = None,
               **overrides) -> tuple[env_lib.GraspEnv, list[np.ndarray]]:
     """An env whose scenes start at every pre-grasp of ``split`` of each object (one sub-batch per object).
 
+    ``objects``: names or ``objects.ObjectModel``s (a user's mesh, with its ``pregrasp_sets``).
     ``max_per_object`` keeps only the first N of each object's split (CPU demos; reported as such).
+    ``pregrasp_sets``: one set per object (default: the stored ones of named objects). ``ids``: one index array
+    per object, evaluated instead of the split (``split`` then only labels the results).
     """
-    sets = [pregrasps_lib.load(n) for n in objects]
-    ids = [s.split(split)[:max_per_object] for s in sets]
+    sets = list(pregrasp_sets) if pregrasp_sets is not None else [pregrasps_lib.load(n) for n in objects]
+    ids = [s.split(split)[:max_per_object] for s in sets] if ids is None else [np.asarray(i) for i in ids]
     if any(len(i) == 0 for i in ids):
         raise ValueError(f"an object has no pre-grasps in split {split!r}")
     m = -(-max(len(i) for i in ids) // pad) * pad
@@ -71,11 +80,13 @@ def evaluate_on_env(env: env_lib.GraspEnv, ids: Sequence[np.ndarray], state: trp
     one = trpo.select_run(state, run)
     out = trpo.evaluate(env, one, key=jax.random.PRNGKey(seed), deterministic=True)
     success = np.asarray(out["success"]).reshape(len(objects), -1)
+    contacts = np.asarray(out["n_contact"]).reshape(len(objects), -1) if "n_contact" in out else None
     results = []
     for o, name in enumerate(objects):
         n = len(ids[o])
         ok = success[o, :n] > 0.5
-        results.append(SplitResult(name, split, n, int(ok.sum()), tuple(int(i) for i in ids[o][ok])))
+        touch = None if contacts is None else float(np.mean(contacts[o, :n]))
+        results.append(SplitResult(name, split, n, int(ok.sum()), tuple(int(i) for i in ids[o][ok]), touch))
     return results
 
 

@@ -220,6 +220,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="first seed; run k of a training is seed + k")
     p.add_argument("--trpo-preset", default="baselines", help="TRPO preset (train.trpo.PRESETS)")
     p.add_argument("--max-kl", type=float, default=None, help="override TRPO's max_kl")
+    p.add_argument("--impl", default="jax", choices=("jax", "warp"), help="physics (docs/physics.md)")
     p.add_argument("--ct-max-train", type=int, default=None,
                    help="CT grid search on the first K train pre-grasps only (default all; quick 4)")
     p.add_argument("--max-test", type=int, default=None,
@@ -513,7 +514,7 @@ class Runner:
         from mjx_grasp import scene as scene_lib
 
         a = self.a
-        cfg = env_lib.make_config(a.preset)
+        cfg = env_lib.make_config(a.preset, impl=getattr(a, "impl", "jax"))
         xml = scene_lib.scene_xml(objects_lib.load(name), cfg.scene)       # the object's and hand's geometry too
         return {"object": name, "preset": a.preset, "env_config": repr(cfg),
                 "scene_xml_sha256": hashlib.sha256(xml.encode()).hexdigest(),
@@ -585,7 +586,8 @@ class Runner:
         per_chunk = -(-n // -(-n // self.a.ct_batch))          # as few chunks as the cap allows, evenly filled
         mult = baselines.BATCH_MULTIPLE
         batch = max(mult, -(-per_chunk // mult) * mult)
-        return baselines.ConstantTorqueRollout(name, self.pset(name), batch, self.a.preset)
+        return baselines.ConstantTorqueRollout(name, self.pset(name), batch, self.a.preset,
+                                               impl=getattr(self.a, "impl", "jax"))
 
     def ct_cell(self, name: str, ids: np.ndarray, paper: float | None) -> Cell:
         ct = self.ct_result(name)
@@ -653,7 +655,8 @@ class Runner:
             blocks = 2 if pair else 1
             env_ids = np.tile(np.repeat(ids, s * m), blocks)
             env = make_env((name,), contacts=contacts or pair, pose_noise=False, preset=a.preset,
-                           pregrasps=[self.pset(name)], pregrasp_ids=[env_ids], num_envs=blocks * runs * m)
+                           pregrasps=[self.pset(name)], pregrasp_ids=[env_ids], num_envs=blocks * runs * m,
+                           impl=getattr(a, "impl", "jax"))
             variant = "pair" if pair else _variant_name(contacts, False)
             run_dir = (self.out / "runs" / "single"
                        / f"{name}-{variant}-{a.preset}-{a.table1_split}-P{p}xM{m}-S{s}-seed{a.seed}")
@@ -691,7 +694,7 @@ class Runner:
         if key not in self.trainings:
             runs = 2 * a.seeds if pair else a.seeds
             env = make_env((name,), contacts=contacts or pair, pose_noise=train_noise, preset=a.preset,
-                           pregrasps=[self.pset(name)], num_envs=a.num_envs * runs)
+                           pregrasps=[self.pset(name)], num_envs=a.num_envs * runs, impl=getattr(a, "impl", "jax"))
             variant = ("pair" + ("-N" if train_noise else "")) if pair else _variant_name(contacts, train_noise)
             run_dir = self.out / "runs" / "multi" / f"{name}-{variant}-{a.preset}-E{a.num_envs}-S{a.seeds}-seed{a.seed}"
             seen, groups, run_columns = pair_layout(a.seeds) if pair else (None, None, None)
@@ -747,13 +750,15 @@ class Runner:
         if key not in self.eval_envs:
             a = self.a
             if a.max_test is None:
-                env, ids = evaluation.split_env((name,), "test", contacts, noise, a.preset)
+                env, ids = evaluation.split_env((name,), "test", contacts, noise, a.preset,
+                                                impl=getattr(a, "impl", "jax"))
                 ids = ids[0]
             else:
                 ids = self.test_ids(name)
                 padded = np.resize(ids, -(-len(ids) // 16) * 16)
                 env = make_env((name,), contacts=contacts, pose_noise=noise, preset=a.preset,
-                               pregrasps=[self.pset(name)], pregrasp_ids=[padded], num_envs=len(padded))
+                               pregrasps=[self.pset(name)], pregrasp_ids=[padded], num_envs=len(padded),
+                               impl=getattr(a, "impl", "jax"))
             self.eval_envs[key] = (env, np.asarray(ids))
         return self.eval_envs[key]
 

@@ -92,7 +92,7 @@ def _is_batch_leaf(x: Any, batch: int, n: int) -> bool:
     """A leaf with a leading axis of B, or of an equal part of B (the grasp env's per-object sub-batches),
     divisible by the device count; a raw PRNG key (uint32[2], shared by the batch) is not one."""
     shape = np.shape(x)
-    if not shape or shape[0] % n or batch % shape[0]:
+    if not shape or shape[0] == 0 or shape[0] % n or batch % shape[0]:
         return False
     return not (shape == (2,) and np.dtype(getattr(x, "dtype", np.float32)) == np.uint32)
 
@@ -140,6 +140,13 @@ class ShardedEnv:
 
     env: Any
     mesh: Mesh
+
+    def __post_init__(self):
+        cfg = getattr(self.env, "cfg", None)
+        if getattr(cfg, "impl", "jax") != "jax" and self.mesh.devices.size > 1:
+            # MuJoCo Warp keeps one contact buffer for a whole sub-batch (mjx_grasp/backend.py), not per scene,
+            # so it cannot be split along the batch axis.
+            raise ValueError(f"impl={cfg.impl!r} runs on one device; got a mesh of {self.mesh.devices.size}")
 
     def reset(self, rng: jax.Array) -> Any:
         """rng: [2] or per-env [B, 2] (as the wrapped env) -> State with batch leaves on P("b")."""

@@ -1,0 +1,253 @@
+"""Issue 20, "Nothing lost, nothing silent", end to end on the tiny preset: a run's outputs and their file modes,
+exact resume after a kill -9, the fall-back past damaged checkpoints (bit-identical to an uninterrupted run),
+failed resumes that change nothing, and a user's mesh file trained through `python -m train.trpo --mesh`.
+
+Every training here but the mesh's shares one compiled program (the same env, config and sizes; the persistent
+compilation cache of conftest.py serves the later calls)."""
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from train import checkpoint as ckpt
+from train import cli
+
+# The CPU demo's mode at tiny size: 2 fixed pre-grasps (the donut's best-scored), 2 envs each, evaluated on those
+# same 2 (the mesh test below covers the other mode: sampling the train split, evaluating on the test split).
+TINY = ["--objects", "donut", "--preset", "tiny", "--num-envs", "4", "--no-progress", "--checkpoint-every", "1",
+        "--fixed-pregrasps", "2"]
+RESULTS = ("args.json", "metrics.csv", "eval.json", "eval.md", "summary.json")
+_REPO = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module", autouse=True)
+def fast_compile():
+    """XLA's fast-compile mode for this module's tiny trainings (as `train.experiments --quick` uses it): about
+    half the compile time of each program on CPU, and compile is nearly all of a tiny run. Restored afterwards,
+    since pytest-xdist runs other test files in the same process."""
+    import jax
+
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", True)
+    yield
+    jax.config.update("jax_disable_most_optimizations", before)
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory):
+    """An uninterrupted 3-iteration run with a checkpoint after every iteration."""
+    out = tmp_path_factory.mktemp("full")
+    summary = cli.main(TINY + ["--iterations", "3", "--out", str(out)])
+    return out, summary
+
+
+def _metric_columns(path: Path) -> list[dict]:
+    """metrics.csv rows without the wall-clock columns, as the strings written (exact comparison)."""
+    return [{k: v for k, v in r.items() if k not in ("wall_s", "step_s")} for r in csv.DictReader(open(path))]
+
+
+def _assert_same_run(a: Path, b: Path, summary_a: dict, summary_b: dict) -> None:
+    """b ended exactly where the uninterrupted a did: metrics, final checkpoint, evaluation, summary fields."""
+    assert _metric_columns(b / "metrics.csv") == _metric_columns(a / "metrics.csv")
+    step_a, _, tree_a, hist_a = ckpt.read(ckpt.latest(a / "checkpoints"))
+    step_b, _, tree_b, hist_b = ckpt.read(ckpt.latest(b / "checkpoints"))
+    assert step_a == step_b
+    import jax
+
+    leaves_a, leaves_b = jax.tree_util.tree_leaves(tree_a), jax.tree_util.tree_leaves(tree_b)
+    assert len(leaves_a) == len(leaves_b)
+    for x, y in zip(leaves_a, leaves_b):
+        np.testing.assert_array_equal(x, y)
+    assert hist_a.keys() == hist_b.keys()
+    for k in hist_a:
+        np.testing.assert_array_equal(hist_a[k], hist_b[k], err_msg=k)
+    assert json.loads((b / "eval.json").read_text()) == json.loads((a / "eval.json").read_text())
+    missing = set(summary_a) - set(summary_b)
+    assert not missing, f"the resumed run's summary lacks {missing}"
+    for k in ("fixed", "fixed_untrained", "iterations_done", "first_train_success", "final_train_success"):
+        assert summary_b[k] == summary_a[k], k
+    assert json.loads((b / "summary.json").read_text()).keys() >= summary_a.keys()
+
+
+def test_outputs_of_a_run(full):
+    out, summary = full
+    for name in (*RESULTS, "learning_curve.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert [s for s, _ in ckpt.list_checkpoints(out / "checkpoints")] == [1, 2, 3]
+    assert len(list((out / "tb").iterdir())) == 1
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
+    assert {"wall_s", "step_s", "success", "episode_return", "kl", "env/reward/drop/last"} <= set(rows[0])
+    (res,) = json.loads((out / "eval.json").read_text())
+    assert res["object"] == "donut" and res["n"] == 2 and res["split"] == "fixed"   # the 2 it trained on
+    assert 0 <= res["ci95_low"] <= res["success_rate"] <= res["ci95_high"] <= 1 and 0 <= res["contacts"] <= 9
+    (before,) = summary["fixed_untrained"]   # the untrained policy on the same pre-grasps: "before -> after"
+    assert before["n"] == res["n"] and before["object"] == res["object"]
+    assert summary["iterations_done"] == 3
+    from mjx_grasp import pregrasps
+
+    donut = pregrasps.load("donut")
+    chosen = cli.fixed_ids(donut, 2)            # the two best physics scores of the set
+    np.testing.assert_array_equal(np.sort(donut.score[chosen]), np.sort(donut.score[np.isfinite(donut.score)])[-2:])
+    assert "fixed pre-grasps with the highest stored physics score" in summary["eval_on"]
+
+
+def test_results_files_have_normal_modes(full):
+    """Issue 20: args.json, metrics.csv, eval.* and summary.json were written 0600 (mkstemp's mode)."""
+    out, _ = full
+    mask = os.umask(0)
+    os.umask(mask)
+    for name in RESULTS:
+        assert (out / name).stat().st_mode & 0o777 == 0o666 & ~mask, name   # 0644 under umask 022
+
+
+def test_resume_after_kill_9_equals_uninterrupted(full, tmp_path):
+    """A real SIGKILL right after the second checkpoint (the process then still has its evaluation, plot and
+    summary ahead), then `--resume` to 3 iterations: the same metrics, final state, evaluation and summary fields
+    as the uninterrupted run, bit for bit."""
+    ref, ref_summary = full
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "train.trpo", *TINY, "--iterations", "2", "--out", str(out)]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_DISABLE_MOST_OPTIMIZATIONS": "1"}  # as this module compiles
+    proc = subprocess.Popen(cmd, cwd=_REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 300
+        while not ckpt.path_for(out / "checkpoints", 2).exists() and proc.poll() is None:
+            assert time.monotonic() < deadline, "no second checkpoint in 300 s"
+            time.sleep(0.005)
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+        log = proc.communicate(timeout=60)[0].decode()
+    assert proc.returncode == -signal.SIGKILL, f"the run ended before it could be killed:\n{log}"
+    assert not (out / "summary.json").exists()        # killed before its end
+    summary = cli.main(["--resume", str(out), "--iterations", "3"])
+    assert summary["resumed_from"] == {"checkpoint": "ckpt_00000002.msgpack", "iteration": 2}
+    _assert_same_run(ref, out, ref_summary, summary)
+
+
+def test_resume_falls_back_past_damaged_checkpoints(full, tmp_path, capsys):
+    """Newest checkpoint empty, the next flipped, the next truncated: the run continues from the newest one that
+    verifies (1), says which it took and which it skipped, keeps the damaged files, and ends bit-identical to
+    the uninterrupted run."""
+    ref, ref_summary = full
+    out = tmp_path / "damaged"
+    shutil.copytree(ref, out)
+    d = out / "checkpoints"
+    sizes = {}
+    ckpt.path_for(d, 4).write_bytes(b"")                                  # empty
+    data = bytearray(ckpt.path_for(d, 3).read_bytes())
+    data[len(data) // 2] ^= 0xFF                                           # one flipped byte in the payload
+    ckpt.path_for(d, 3).write_bytes(bytes(data))
+    data = ckpt.path_for(d, 2).read_bytes()
+    ckpt.path_for(d, 2).write_bytes(data[: len(data) // 2])                # truncated
+    for step in (2, 3, 4):
+        sizes[step] = ckpt.path_for(d, step).stat().st_size
+    capsys.readouterr()
+    summary = cli.main(["--resume", str(out), "--iterations", "3"])
+    printed = capsys.readouterr()
+    assert "resuming from" in printed.out and "ckpt_00000001.msgpack" in printed.out
+    for step, why in ((4, "incomplete"), (3, "checksum mismatch"), (2, "incomplete")):
+        line = next(x for x in printed.err.splitlines() if f"ckpt_{step:08d}.msgpack" in x)
+        assert "skipped" in line and why in line, line
+        kept = d / f"ckpt_{step:08d}.msgpack.corrupt"                     # nothing deleted
+        assert kept.stat().st_size == sizes[step]
+    assert summary["resumed_from"] == {"checkpoint": "ckpt_00000001.msgpack", "iteration": 1}
+    assert [s["checkpoint"] for s in summary["skipped_checkpoints"]] == [
+        "ckpt_00000004.msgpack", "ckpt_00000003.msgpack", "ckpt_00000002.msgpack"]
+    _assert_same_run(ref, out, ref_summary, summary)
+
+
+def test_a_failed_resume_changes_nothing(full, tmp_path, capsys):
+    """No checkpoint that verifies, or one written with other settings: exit 2 with one line, and metrics.csv,
+    the checkpoints and the TensorBoard folder are as they were (the old code deleted metrics.csv before the
+    restore and left an empty event file per attempt)."""
+    ref, _ = full
+    for case in ("all damaged", "other settings"):
+        out = tmp_path / case.replace(" ", "_")
+        shutil.copytree(ref, out)
+        if case == "all damaged":
+            for _, path in ckpt.list_checkpoints(out / "checkpoints"):
+                data = bytearray(path.read_bytes())
+                data[len(data) // 2] ^= 0xFF
+                path.write_bytes(bytes(data))
+        else:
+            args = json.loads((out / "args.json").read_text())
+            (out / "args.json").write_text(json.dumps({**args, "max_kl": 0.5}))
+        before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as e:
+            cli.main(["--resume", str(out), "--iterations", "4"])
+        assert e.value.code == 2
+        err = [x for x in capsys.readouterr().err.splitlines() if x.startswith("error")]
+        assert len(err) == 1 and ("verifies" if case == "all damaged" else "other settings") in err[0], err
+        after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+        assert after == before, case
+
+
+def _write_obj(path: Path, *meshes) -> Path:
+    import trimesh
+
+    trimesh.util.concatenate(list(meshes)).export(path)
+    return path
+
+
+def test_bad_meshes_are_refused_before_mass_properties(tmp_path, monkeypatch, capsys):
+    """A self-intersecting or non-manifold surface: a clear error, before anything computes mass properties."""
+    import trimesh
+
+    from mjx_grasp import objects
+
+    def no_mass_properties(*a, **k):
+        raise AssertionError("mass properties computed for a mesh that should have been refused")
+    monkeypatch.setattr(trimesh.triangles, "mass_properties", no_mass_properties)
+    box = trimesh.creation.box(extents=[0.05, 0.05, 0.05])
+    overlapping = _write_obj(tmp_path / "overlap.obj", box, box.copy().apply_translation([0.02, 0.02, 0.0]))
+    edge = _write_obj(tmp_path / "edge.obj", box, box.copy().apply_translation([0.05, 0.05, 0.0]))
+    corner = _write_obj(tmp_path / "corner.obj", box, box.copy().apply_translation([0.05, 0.05, 0.05]))
+    with pytest.raises(ValueError, match="self-intersecting"):
+        objects.from_mesh(overlapping, mass=0.1)
+    with pytest.raises(ValueError, match=r"non-manifold \(1 edges shared by more than two faces"):
+        objects.from_mesh(edge, mass=0.1)
+    with pytest.raises(ValueError, match=r"non-manifold \(0 edges .* 1 vertices"):
+        objects.from_mesh(corner, mass=0.1)
+    with pytest.raises(SystemExit) as e:         # the CLI: one line, exit 2
+        cli.main(["--mesh", str(overlapping), "--preset", "tiny", "--num-envs", "4", "--fixed-pregrasps", "0",
+                  "--out", str(tmp_path / "run")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "self-intersecting" in err[0] and "overlap.obj" in err[0]
+
+
+def test_mesh_file_to_trained_policy(tmp_path):
+    """The documented path from a user's mesh file to a trained policy, and the same objects in the Python API."""
+    import trimesh
+
+    from mjx_grasp import make_env, objects, pregrasps
+
+    mesh = _write_obj(tmp_path / "can.obj", trimesh.creation.cylinder(radius=0.03, height=0.1, sections=16))
+    out = tmp_path / "run"
+    summary = cli.main(["--mesh", str(mesh), "--mass", "0.2", "--mesh-pregrasps", "8", "--preset", "tiny",
+                        "--num-envs", "4", "--iterations", "1", "--fixed-pregrasps", "0", "--no-progress",
+                        "--out", str(out)])
+    assert summary["objects"] == ["can"] and summary["iterations_done"] == 1
+    assert summary["mesh"] == {"file": str(mesh), "mass": 0.2, "pregrasps": 8, "train": 6, "test": 2}
+    (res,) = summary["test"]
+    assert res["object"] == "can" and res["n"] == 2 and res["split"] == "test"   # its own unseen pre-grasps
+    assert ckpt.latest(out / "checkpoints") is not None
+    model = objects.load_mesh_model(out / "object")
+    pset = pregrasps.load("can", out / "pregrasps")
+    assert model.mass == 0.2 and len(pset) == 8 and pset.object == "can"
+    env = make_env(model, pregrasps=[pset], preset="tiny", num_envs=4)   # the Python API takes the model
+    assert env.objects == ("can",) and env.num_envs == 4
