@@ -9,7 +9,7 @@ branch on the backend:
   (a pair that may touch was culled, or a contact or constraint buffer overflowed);
 - ``select(mask, old, new)``: per-scene rollback (``where(mask, old, new)``) of the scene state (on warp a
   rolled-back scene reports zero link forces: warp keeps no per-scene copy of its contacts);
-- ``link_forces(d, palm_rot)``: the object's force on each sensing link, ``[b, 9, 3]`` N, palm frame;
+- ``link_forces(d, geom_link, palm_rot)``: the object's force on each sensing link, ``[b, 9, 3]`` N, palm frame;
 - ``model`` / ``template``: the device model and one scene's initial data.
 
 The warp implementation keeps one contact buffer for the whole sub-batch (``naconmax`` contacts, each tagged with
@@ -133,9 +133,18 @@ def _quiet_fd1():
             os.close(fd)
 
 
-# MuJoCo Warp's overflow bits that mean a step was not exact (contacts or rows dropped). The solver's
-# iteration-limit bits are not among them: 2 Newton iterations is the scenes' setting (scene.py), not an error.
-_INEXACT_BITS = 1 | 2 | 4 | 8 | 16 | 32 | 128   # NEFC, NJMAX_NNZ, BROADPHASE, NARROWPHASE, CCD, HFIELD, NVMAX
+# MuJoCo Warp's overflow bits (its types.OverflowType) that mean a step was not exact: contacts or rows dropped
+# (EPA_HORIZON: an overflowing EPA horizon drops that pair's contact). The solver's iteration-limit bits are not
+# among them: 2 Newton iterations is the scenes' setting (scene.py), not an error.
+_INEXACT_NAMES = ("NEFC", "NJMAX_NNZ", "BROADPHASE", "NARROWPHASE", "CCD", "HFIELD", "NVMAX", "EPA_HORIZON")
+
+
+def _inexact_bits() -> int:
+    from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+    bits = 0
+    for name in _INEXACT_NAMES:
+        bits |= int(getattr(OverflowType, name))
+    return bits
 
 
 class WarpBackend:
@@ -145,6 +154,9 @@ class WarpBackend:
 
     def __init__(self, mj_model: mujoco.MjModel, batch: int, sizes: WarpSizes):
         sizes.validate()
+        if mj_model.opt.cone != mujoco.mjtCone.mjCONE_PYRAMIDAL:
+            # link_forces decodes pyramidal rows (4 a condim-3 contact); an elliptic cone has 3.
+            raise ValueError("the warp backend's link forces need SceneConfig(cone='pyramidal')")
         import warp
         from mujoco.mjx.warp import types as mjxw_types
         from mujoco.mjx.warp import ffi as mjxw_ffi
@@ -153,6 +165,7 @@ class WarpBackend:
             warp.init()
         self.mj_model = mj_model
         self.batch = batch
+        self.inexact_bits = _inexact_bits()
         self.njmax = sizes.rows
         self.naconmax = batch * (sizes.contacts or max(mj_model.npair, 1))
         model = mjx.put_model(mj_model, impl="warp")
@@ -175,11 +188,12 @@ class WarpBackend:
         return d, self.inexact(d)
 
     def inexact(self, d: mjx.Data) -> jax.Array:
-        """``[b]`` bool: a contact or row was dropped in the steps since the bits were cleared, or (after
-        ``forward``, which sets no bits) by the last collision pass."""
+        """``[b]`` bool: a contact or row was dropped since the overflow bits were cleared (``forward`` and
+        ``steps`` clear them; the candidate-pair and contact counts are checked here too, because the bits for
+        those are set only when a step advances time, not by ``forward``)."""
         w = d._impl
         shared = (w.ncollision[0] > self.naconmax) | (w.nacon[0] > self.naconmax)
-        return ((w.overflow & _INEXACT_BITS) != 0) | shared | (w.nefc > self.njmax)
+        return ((w.overflow & self.inexact_bits) != 0) | shared | (w.nefc > self.njmax)
 
     def select(self, mask: jax.Array, old: mjx.Data, new: mjx.Data) -> mjx.Data:
         """Roll back the per-scene fields. The shared contact buffer stays the new step's, so a rolled-back

@@ -66,15 +66,15 @@ def rollouts():
 
             def body(s, _):
                 s = env.step(s, action)
-                return s, s.obs
+                return s, (s.obs, s.metrics["broadphase_overflow"])
             return jax.lax.scan(body, s, None, length=env.episode_length)
         out[impl] = (env, *run(jax.random.PRNGKey(0)))
     return out
 
 
 def test_env_warp_matches_jax_layout_signs_and_verdicts(rollouts):
-    env_j, final_j, obs_j = rollouts["jax"]
-    env_w, final_w, obs_w = rollouts["warp"]
+    env_j, final_j, (obs_j, _) = rollouts["jax"]
+    env_w, final_w, (obs_w, over_w) = rollouts["warp"]
     assert obs_w.shape == obs_j.shape and env_w.observation_size == env_j.observation_size
     # The same layout and nearly the same joint angles: over the first 5 steps in every scene, over the whole
     # closing in the held ones (a grasp that slips off is chaotic: two backends' round-off part it by ~0.05 rad).
@@ -90,7 +90,7 @@ def test_env_warp_matches_jax_layout_signs_and_verdicts(rollouts):
     success = np.asarray(final_j.metrics["success"])
     assert 0 < success.sum() < len(success), "the batch should hold some grasps and drop others"
     np.testing.assert_array_equal(np.asarray(final_w.metrics["success"]), success)
-    assert np.all(np.asarray(final_w.metrics["broadphase_overflow"]) == 0)
+    assert np.all(np.asarray(over_w) == 0)   # every control step exact (no buffer overflowed)
     assert np.all(np.asarray(final_w.metrics["unstable"]) == 0)
 
 
