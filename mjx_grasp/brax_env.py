@@ -207,9 +207,10 @@ def make_evaluator(env: BraxGraspEnv, make_policy: Callable, pregrasp_ids: Seque
         return {**state.metrics, "episode_return": ret, "pregrasp": state.info["pregrasp"]}
 
     def evaluate(params, key):
-        # brax hands out params with weak-typed scalars before training and strong ones after: one signature
-        # (one compile) for both.
-        params = jax.tree.map(lambda x: jnp.astype(jnp.asarray(x), jnp.asarray(x).dtype), params)
+        # brax hands out params with weak-typed scalars and replicated shardings before training and strong,
+        # pmap-sliced ones after: host arrays give both one signature (one trace, one compile; a trace of this
+        # program is ~40 s on a 2-core CPU).
+        params = jax.tree.map(np.asarray, params)
         return jax.device_get(run(params, key))
 
     return evaluate

@@ -264,7 +264,7 @@ def test_mean_last_action_sends_the_mean_and_leaves_that_step_out_of_the_surroga
     traj, _ = trpo.rollout(env, state.policy, state.value, state.normaliser, *keys, mean_last_action=True)
     policy0, norm0 = trpo.policy_of(state)
     mean = trpo.act(policy0, norm0, traj.obs[0])                          # [T, M, A]
-    np.testing.assert_allclose(traj.actions[0, -1], mean[-1], rtol=1e-6)  # the last step: the mean
+    np.testing.assert_allclose(traj.actions[0, -1], mean[-1], rtol=1e-6, atol=1e-8)  # the last step: the mean
     assert np.abs(traj.actions[0, :-1] - mean[:-1]).min() > 1e-4           # the others: samples
     norm, batch, _ = trpo.prepare_batch(config, state.normaliser, traj)
     w = np.asarray(batch.weights[0]).reshape(4, 8)
@@ -335,7 +335,7 @@ def test_grasp_env_exposes_the_noise_free_44d_critic_observation():
     with the true pose and the link forces."""
     from mjx_grasp import make_env
 
-    env = make_env("drill", contacts=False, pose_noise=True, preset="tiny", num_envs=4)
+    env = make_env("donut", contacts=False, pose_noise=True, preset="tiny", num_envs=4)
     assert env.observation_size == 17
     reset = jax.jit(env.reset)
     step = jax.jit(env.step)

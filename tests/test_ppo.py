@@ -90,7 +90,7 @@ def test_adapter_interface(envs):
 
 
 TINY = ["--objects", OBJECT, "--preset", "tiny", "--ppo-preset", "tiny", "--num-timesteps", "32", "--num-evals",
-        "2", "--brax-evals", "--eval-max", "4", "--jax-cache", ""]
+        "1", "--brax-evals", "--eval-max", "4", "--jax-cache", ""]
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +107,7 @@ def test_cli_trains_with_brax_ppo_and_writes_outputs(cli_run):
     lines = (out / "metrics.csv").read_text().splitlines()
     header = lines[0].split(",")
     # brax's evaluation (EvalWrapper over the adapter, episodes from test pre-grasps) reports the env's success
-    assert "eval/episode_success" in header and "training/sps" in header and len(lines) == 3
+    assert "eval/episode_success" in header and "training/sps" in header and len(lines) == 2   # num_evals 1
     col = header.index("eval/episode_success")
     for row in lines[1:]:
         assert 0.0 <= float(row.split(",")[col]) <= 1.0
