@@ -96,3 +96,42 @@ def test_solver_fidelity_tiny(tmp_path):
         "drill", solver_fidelity.scene_lib.SceneConfig(), [0, 1], 5, [1.0, 1.0, 1.0, 0.0],
         solver_fidelity.env_lib.make_config("paper"))
     assert held.shape == worst.shape == (2,) and np.all((worst <= 0.025) == held)
+
+
+# Issue 23's two scripts: their end-to-end --tiny runs compile brax's PPO and TRPO programs (minutes on 2 cores,
+# over the suite's budget; the same code paths run in tests/test_ppo.py), so here only what they compute from
+# the runs: the tables, the plot and the refused flags.
+
+
+def test_ppo_vs_trpo_table_plot_and_bad_flags(tmp_path, capsys):
+    import ppo_vs_trpo
+
+    curve = [{"env_steps": 0, "train_s": 0.0, "test_successes": 1, "test_n": 10, "test_success": 0.1},
+             {"env_steps": 4096, "train_s": 50.0, "test_successes": 6, "test_n": 10, "test_success": 0.6}]
+    results = [{"learner": "brax-ppo", "preset": "playground", "impl": "jax", "num_envs": 1024, "curve": curve},
+               {"learner": "trpo", "preset": "learner", "impl": "warp", "num_envs": 1024, "curve": curve[:1]}]
+    md = ppo_vs_trpo.table(results).splitlines()
+    assert len(md) == 2 + 3
+    assert md[3] == "| brax-ppo (playground, jax) | 1024 | 4.1e+03 | 50 | 60.0 % [31.3, 83.2] (6/10) |"
+    assert md[4].startswith("| trpo (learner, warp) | 1024 | 0 | 0 | 10.0 % [")
+    pytest.importorskip("matplotlib")
+    ppo_vs_trpo.plot(results, tmp_path / "p.png", "title")
+    assert (tmp_path / "p.png").stat().st_size > 0
+    for argv, message in ((["--budget-s", "0"], "--budget-s"), (["--trpo-preset", "nope"], "--trpo-preset"),
+                          (["--object", "spoon"], "spoon")):
+        with pytest.raises(SystemExit) as e:
+            ppo_vs_trpo.main(argv + ["--out", str(tmp_path / "never")])
+        assert e.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()
+
+
+def test_adapter_throughput_table_compares_with_native():
+    import adapter_throughput
+
+    row = {"object": "drill", "batch": 4096, "mode": "steady", "steps_a_call": 20, "compile_s": 1.0}
+    rows = [{**row, "variant": "native", "env_steps_per_s": 2.0e6},
+            {**row, "variant": "adapter-vmap", "env_steps_per_s": 1.5e6},
+            {**row, "mode": "episode", "variant": "adapter-brax", "env_steps_per_s": 1.0e6}]
+    md = adapter_throughput.table(rows).splitlines()
+    assert md[2].split("|")[7].strip() == "1.00x" and md[3].split("|")[7].strip() == "0.75x"
+    assert md[4].split("|")[7].strip() == "-"       # no native row in that mode: no ratio
