@@ -97,16 +97,21 @@ class JaxBackend:
     def forward(self, d: mjx.Data) -> mjx.Data:
         return broadphase.forward(self.model, d)
 
-    def steps(self, d: mjx.Data, n: int) -> tuple[mjx.Data, jax.Array]:
-        step = jax.vmap(broadphase.step, in_axes=(None, 0))
+    def steps(self, d: mjx.Data, n: int, dof_armature: jax.Array | None = None) -> tuple[mjx.Data, jax.Array]:
+        """``dof_armature``: a per-scene ``[b, nv]`` armature instead of the model's (env.py's held object)."""
+        if dof_armature is None:
+            step = lambda x: jax.vmap(broadphase.step, in_axes=(None, 0))(self.model, x)
+        else:
+            step = lambda x: jax.vmap(lambda a, y: broadphase.step(self.model.replace(dof_armature=a), y))(
+                dof_armature, x)
         over = jnp.zeros(d.qpos.shape[0], bool)
         if not self.culled:
-            return jax.lax.fori_loop(0, n, lambda _, x: step(self.model, x), d), over
+            return jax.lax.fori_loop(0, n, lambda _, x: step(x), d), over
         count = jax.vmap(broadphase.overflow, in_axes=(None, 0))
 
         def body(_, carry):
             x, over = carry
-            x = step(self.model, x)
+            x = step(x)
             return x, over | (count(self.model, x) > 0)
         return jax.lax.fori_loop(0, n, body, (d, over))
 
@@ -181,7 +186,9 @@ class WarpBackend:
         d = d.tree_replace({"_impl.overflow": jnp.zeros_like(d._impl.overflow)})
         return mjx.forward(self.model, d)
 
-    def steps(self, d: mjx.Data, n: int) -> tuple[mjx.Data, jax.Array]:
+    def steps(self, d: mjx.Data, n: int, dof_armature: jax.Array | None = None) -> tuple[mjx.Data, jax.Array]:
+        if dof_armature is not None:
+            raise ValueError("a per-scene armature (EnvConfig.hold_object) needs impl='jax'")
         step = jax.vmap(mjx.step, in_axes=(None, 0))
         # The overflow bits are sticky until a reset: clear them so that they describe these n steps only.
         d = d.tree_replace({"_impl.overflow": jnp.zeros_like(d._impl.overflow)})

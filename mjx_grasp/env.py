@@ -76,6 +76,11 @@ class EnvConfig:
     max_speed: float = 200.0           # m/s or rad/s, above this a scene counts as exploded (a free 0.1 kg
                                        # object pushed by 12 N for 0.5 s reaches 60 m/s: stay above that)
     split: str = "train"               # pre-grasps that reset() samples from
+    # Kappler's physics score (baselines.py): reset_to sets info["hold"] [B] True and info["hold_pose"] [B, 7] to
+    # the object's start; while info["hold"], the object's six DOFs get HOLD_ARMATURE (so the contact solve treats
+    # it as immovable) and it is put back there at rest after every physics step of the policy's control step
+    # (never in the drop test). The caller releases a scene by setting info["hold"] False. impl "jax" only.
+    hold_object: bool = False
     impl: str = "jax"                  # physics: "jax" (MJX's JAX implementation) or "warp" (MuJoCo Warp, backend.py)
     warp: backend_lib.WarpSizes = backend_lib.WarpSizes()   # warp's contact / constraint buffers a scene
     scene: scene_lib.SceneConfig = scene_lib.SceneConfig()
@@ -102,6 +107,8 @@ class EnvConfig:
         if self.drop_radius <= 0 or self.drop_force < 0:
             raise ValueError("drop_radius must be > 0 and drop_force >= 0")
         backend_lib.check_impl(self.impl)
+        if self.hold_object and self.impl != "jax":
+            raise ValueError("hold_object (the Kappler score's held object) needs impl='jax'")
         self.warp.validate()
         if self.scene.timestep < 0:
             raise ValueError(f"scene timestep must be 0 (validated per object) or > 0 s, got {self.scene.timestep}")
@@ -141,6 +148,11 @@ def make_config(preset: str = "paper", **overrides) -> EnvConfig:
     cfg.validate()
     return cfg
 
+
+# kg and kg m^2 on each DOF of a held object (EnvConfig.hold_object): 1e4 times the heaviest object, so that the
+# fingers, not the object, take the contact solve's correction. Without it the held object's reset discards the
+# motion the solver gave it and the fingers sink in by 1-2 cm (C MuJoCo, docs/assets.md).
+HOLD_ARMATURE = 1e4
 
 # Observation layout (module docstring): obs[:, :STATE_SIZE] state, then with contacts the 9 x 3 link forces.
 STATE_SIZE = 17
@@ -259,6 +271,10 @@ class GraspEnv:
         q = self._quantities(datas)
         info["link_forces"] = q["link_forces"]
         info["grasp"] = q["grasp"]
+        if self.cfg.hold_object:
+            info["hold"] = jnp.ones(self.num_envs, bool)
+            info["hold_pose"] = jnp.concatenate(
+                [d.qpos[:, s.idx.object_qpos:s.idx.object_qpos + 7] for s, d in zip(self.scenes, datas)])
         rng, k_obs = jax.random.split(rng)
         info["rng"] = rng
         obs = self._observe(q, k_obs)
@@ -278,10 +294,13 @@ class GraspEnv:
         # Control steps to simulate: the policy's, plus on the last step both drop-test phases. One loop
         # with a scalar trip count keeps a single copy of the physics in the compiled program.
         n_ctrl = jnp.where(last, 1 + 2 * cfg.drop_steps, 1)
+        holds = (zip(self._split(state.info["hold"]), self._split(state.info["hold_pose"])) if cfg.hold_object
+                 else [None] * len(self.scenes))
         results = [
-            self._advance(s, d, a_s, u_s, up_s, n_ctrl)
-            for s, d, a_s, u_s, up_s in zip(self.scenes, state.pipeline_state, self._split(a),
-                                            self._split(state.info["unstable"]), self._split(state.info["up"]))
+            self._advance(s, d, a_s, u_s, up_s, n_ctrl, h_s)
+            for s, d, a_s, u_s, up_s, h_s in zip(self.scenes, state.pipeline_state, self._split(a),
+                                                 self._split(state.info["unstable"]), self._split(state.info["up"]),
+                                                 holds)
         ]
         datas = tuple(r[0] for r in results)
         unstable, worst, q, over = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[r[1:] for r in results])
@@ -319,7 +338,7 @@ class GraspEnv:
         return state.replace(pipeline_state=datas, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
 
     def _advance(self, s: _ObjectScene, d: mjx.Data, ctrl: jax.Array, unstable: jax.Array, up: jax.Array,
-                 n_ctrl: jax.Array):
+                 n_ctrl: jax.Array, hold: tuple[jax.Array, jax.Array] | None = None):
         """Simulate ``n_ctrl`` control steps of one object's sub-batch holding ``ctrl [b, 4]``.
 
         Control step 0 is the policy's (no external force); steps 1..D push the object up, D+1..2D down
@@ -334,7 +353,8 @@ class GraspEnv:
             d, bad, worst, q, over = carry
             sign = jnp.where(i <= cfg.drop_steps, 1.0, -1.0)
             force = jnp.where(i == 0, 0.0, sign * cfg.drop_force) * up
-            d1, over1 = self._physics(s, d, ctrl, force, s.substeps)
+            held = None if hold is None else (hold[0] & (i == 0), hold[1])   # (EnvConfig.hold_object)
+            d1, over1 = self._physics(s, d, ctrl, force, s.substeps, held)
             over = over | (over1 & ~bad)
             bad = bad | self._exploded(d1)
             d = s.backend.select(bad, d, d1)
@@ -365,14 +385,27 @@ class GraspEnv:
         return s.backend.forward(d)
 
     def _physics(self, s: _ObjectScene, d: mjx.Data, ctrl: jax.Array, force: jax.Array,
-                 n: int) -> tuple[mjx.Data, jax.Array]:
+                 n: int, hold: tuple[jax.Array, jax.Array] | None = None) -> tuple[mjx.Data, jax.Array]:
         """``n`` physics steps of a sub-batch with ``ctrl [b, 4]`` and a force ``[b, 3]`` N on the object's COM.
 
         Returns the data and ``[b]`` bool: some step was not exact (JAX: the broad phase left out a pair that
         may touch, never without ``SceneConfig.max_pairs``; warp: a contact or constraint buffer overflowed)."""
         xfrc = jnp.zeros_like(d.xfrc_applied).at[:, s.idx.object_body, :3].set(force)
         d = d.replace(ctrl=ctrl, xfrc_applied=xfrc)
-        return s.backend.steps(d, n)
+        if hold is None:
+            return s.backend.steps(d, n)
+        mask, pose = hold                    # [b] bool, [b, 7]: EnvConfig.hold_object
+        a, v = s.idx.object_qpos, s.idx.object_qvel
+        free = jnp.asarray(s.model.dof_armature)
+        armature = jnp.where(mask[:, None], free.at[v:v + 6].set(HOLD_ARMATURE), free)
+
+        def one(_, carry):
+            d, over = carry
+            d, o = s.backend.steps(d, 1, armature)
+            qpos = d.qpos.at[:, a:a + 7].set(jnp.where(mask[:, None], pose, d.qpos[:, a:a + 7]))
+            qvel = d.qvel.at[:, v:v + 6].set(jnp.where(mask[:, None], 0.0, d.qvel[:, v:v + 6]))
+            return d.replace(qpos=qpos, qvel=qvel), over | o
+        return jax.lax.fori_loop(0, n, one, (d, jnp.zeros(d.qpos.shape[0], bool)))
 
     def _exploded(self, d: mjx.Data) -> jax.Array:
         finite = jnp.all(jnp.isfinite(d.qpos), axis=-1) & jnp.all(jnp.isfinite(d.qvel), axis=-1)
