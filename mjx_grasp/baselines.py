@@ -7,7 +7,14 @@ then the environment's drop test; chosen on the train split from the grid ``CT_F
 Physics score of a pre-grasp: the fraction of ``num_trials`` open-loop trials that hold, each trial starting
 from a noisy object pose (the env's pose noise: 1.5 cm ball, 0.3 rad), moved out along the approach to where a
 guarded approach stops, then closing at ``SCORE_ACTION`` for the episode and the drop test. "P > 0.5" is the
-share of a split's pre-grasps scoring above 0.5.
+share of a split's pre-grasps scoring above 0.5. Two definitions (``SCORES``):
+
+- ``"kappler"`` (after Kappler et al. 2015, the default): the object is held still while the fingers close
+  and released once every finger touches it or has stopped (`ReleaseRule`); a trial holds if the object then
+  does not slip (its COM stays within ``drop_radius`` of where it was released, up to the drop test) and the
+  drop test passes;
+- ``"drop"`` (the score before issue 21): the object is free from the start; a trial holds if the drop test
+  passes.
 
 Both run as one batched, jitted rollout (`ConstantTorqueRollout`) with the actions as a traced argument. Why
 these choices, the measured effect of the closing time and how to size a run: docs/assets.md, "Physics scores
@@ -37,6 +44,10 @@ CT_SPREAD_GRID: tuple[float, ...] = (-0.5, 0.0, 0.5)
 SCORE_ACTION: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 0.0)
 NUM_TRIALS = 31
 SCORE_THRESHOLD = 0.5
+SCORES: tuple[str, ...] = ("kappler", "drop")
+DEFAULT_SCORE = "kappler"
+# What meta["score"]["definition"] says for each score (bump the version when a definition changes).
+SCORE_DEFINITIONS: dict[str, str] = {"kappler": "kappler-freeze-v1", "drop": "drop-v1"}
 TABLE_PAD = 512
 BATCH_MULTIPLE = 8
 
@@ -64,6 +75,64 @@ def wilson_interval(k: float, n: float, z: float = 1.96) -> tuple[float, float]:
 
 
 # ----------------------------------------------------------------------------------------------------------------
+# Kappler's closing: hold the object until the fingers are done
+# ----------------------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ReleaseRule:
+    """When the score's closing lets go of the object (docs/assets.md, "Physics scores and the CT baseline").
+
+    Finger k is *done* after a control step when one of its three links is in contact with the object (link
+    force above ``EnvConfig.contact_threshold``), or its medial joint is at ``closed_angle`` or beyond (fully
+    closed), or, from ``stall_after`` s on, it turns slower than ``stall_speed`` (stalled). The object is
+    released after the first control step where all three are done, and at the latest after ``cap`` s or at
+    the episode's last control step, whichever is earlier (the drop test never runs held). Slip is measured
+    from the object's position ``settle`` s after the release (0: from the release itself) to the drop test.
+    """
+
+    cap: float = 2.0                                # s
+    closed_angle: float = math.radians(139.0)       # rad (the joint's range ends at 140 deg)
+    stall_speed: float = 0.05                       # rad/s
+    stall_after: float = 0.1                        # s
+    settle: float = 0.0                             # s
+
+    def cap_steps(self, ctrl_dt: float, episode_steps: int) -> int:
+        """The control step (1-based) after which a still-held object is released."""
+        return int(min(max(1, round(self.cap / ctrl_dt)), episode_steps))
+
+    def settle_steps(self, ctrl_dt: float) -> int:
+        return int(max(0, round(self.settle / ctrl_dt)))
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def fingers_done(touching, medial_angle, medial_speed, t: float, rule: ReleaseRule):
+    """``[..., 3]`` bool (`ReleaseRule`), numpy or jax. ``touching``: ``[..., 3]`` bool, some link of the finger in
+    contact; ``medial_angle`` rad and ``medial_speed`` rad/s ``[..., 3]``; ``t``: s since the closing began."""
+    return touching | (medial_angle >= rule.closed_angle) | ((abs(medial_speed) < rule.stall_speed)
+                                                            & (t >= rule.stall_after))
+
+
+def medial_indices(mj_model) -> tuple[np.ndarray, np.ndarray]:
+    """``(qpos [3], dof [3])`` addresses of the three medial flexion joints (f1, f2, f3) in a scene model."""
+    import mujoco
+
+    from mjx_grasp import hand as hand_lib
+
+    ids = [mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, f"{f}_medial") for f in hand_lib.FINGERS]
+    if min(ids) < 0:
+        raise ValueError("the scene has no f1/f2/f3_medial joints")
+    return np.array([mj_model.jnt_qposadr[i] for i in ids]), np.array([mj_model.jnt_dofadr[i] for i in ids])
+
+
+# The object's position in the palm frame inside the env's observation (env.py's module doc: 4 joint angles,
+# then the position). The rollouts turn pose noise off, so it is the true position.
+_OBS_OBJ_POS = slice(4, 7)
+
+
+# ----------------------------------------------------------------------------------------------------------------
 # Batched constant-action rollouts
 # ----------------------------------------------------------------------------------------------------------------
 
@@ -86,27 +155,80 @@ class ConstantTorqueRollout:
     """One object's environment and one jitted function: every scene holds one constant action for the episode.
 
     ``__call__(ids, action)`` runs the pre-grasps ``ids`` (indices into ``pset``) in chunks of ``batch`` scenes
-    (the last one padded) and returns numpy ``{"success", "unstable", "displacement"}`` of shape ``[len(ids)]``.
-    ``action`` is ``[4]`` (the same for every scene) or ``[len(ids), 4]`` (one per scene), in [-1, 1] (three
-    flexions, spread). Actions are traced: new actions reuse the compile, and a whole CT grid fits one batch.
+    (the last one padded) and returns numpy arrays of shape ``[len(ids)]``: ``success`` (the drop test passed),
+    ``unstable`` and ``displacement`` (m, the drop test's largest COM excursion). ``action`` is ``[4]`` (the same
+    for every scene) or ``[len(ids), 4]`` (one per scene), in [-1, 1] (three flexions, spread). Actions are
+    traced: new actions reuse the compile, and a whole CT grid fits one batch.
+
+    With ``release`` (Kappler's closing), the object is held from the start and let go by that rule; the
+    outputs add ``release_step`` (1-based control step after which it was released), ``capped`` (released by
+    the cap or the episode's end, not because all fingers were done), ``hold_drift`` (m, largest COM offset
+    from the start while held: 0 up to rounding) and ``slip`` (m, largest COM offset, palm frame, from where
+    the object was ``settle`` s after its release, up to the drop test; measured at the end of each control
+    step).
     """
 
     def __init__(self, name: str, pset: pregrasps_lib.PregraspSet, batch: int, preset: str = "paper",
-                 **overrides):
+                 release: ReleaseRule | None = None, **overrides):
         self.name = name
         self.batch = int(batch)
         self.num_pregrasps = len(pset)
+        self.release = release
         self.env = env_lib.make_env((name,), contacts=False, pose_noise=False, preset=preset,
-                                    pregrasps=[_pad_table(pset)], num_envs=self.batch, **overrides)
+                                    pregrasps=[_pad_table(pset)], num_envs=self.batch,
+                                    **({"hold_object": True} if release is not None else {}), **overrides)
+        if release is not None:
+            self._medial_q, self._medial_v = medial_indices(self.env.scenes[0].mj_model)
         self._fn = jax.jit(self._run)
         self._rng = jax.random.PRNGKey(0)   # only feeds observation noise, which is off
 
-    def _run(self, ids: jax.Array, actions: jax.Array, rng: jax.Array):
+    def _run(self, ids: jax.Array, actions: jax.Array, rng: jax.Array) -> dict[str, jax.Array]:
         env = self.env
         state = env.reset_to(rng, ids)
-        state = jax.lax.fori_loop(0, env.episode_length, lambda _, s: env.step(s, actions), state)
+        out = {}
+        if self.release is None:
+            state = jax.lax.fori_loop(0, env.episode_length, lambda _, s: env.step(s, actions), state)
+        else:
+            state, out = self._closing_with_hold(state, actions)
         m = state.metrics
-        return m["success"] > 0.5, m["unstable"] > 0.5, m["drop_displacement"]
+        return {"success": m["success"] > 0.5, "unstable": m["unstable"] > 0.5,
+                "displacement": m["drop_displacement"], **out}
+
+    def _closing_with_hold(self, state, actions: jax.Array):
+        """The episode under `ReleaseRule` (the env holds while ``info["hold"]``; this decides when to let go)."""
+        env, rule, cfg = self.env, self.release, self.env.cfg
+        b, steps = env.num_envs, cfg.episode_steps
+        cap, settle = rule.cap_steps(cfg.ctrl_dt, steps), rule.settle_steps(cfg.ctrl_dt)
+        start = state.obs[:, _OBS_OBJ_POS]
+        dist = lambda x, y: jnp.linalg.norm(x - y, axis=-1)
+
+        def body(t, c):
+            st, rel_step, capped, since, ref_pos, drift, slip = c
+            held = st.info["hold"]
+            st = env.step(st, actions)
+            pos = st.obs[:, _OBS_OBJ_POS]       # after the policy's part of the step, before any drop test
+            d = st.pipeline_state[0]
+            touching = jnp.any(jnp.linalg.norm(st.info["link_forces"].reshape(b, 3, 3, 3), axis=-1)
+                               > cfg.contact_threshold, axis=-1)                      # [b, 3] fingers
+            done = fingers_done(touching, d.qpos[:, self._medial_q], d.qvel[:, self._medial_v],
+                                (t + 1) * cfg.ctrl_dt, rule)
+            # On the last step the joints above are the drop test's end: there only the cap can release.
+            by_fingers = jnp.all(done, axis=-1) & (t + 1 < steps)
+            release = held & (by_fingers | (t + 1 >= cap))
+            drift = jnp.where(held, jnp.maximum(drift, dist(pos, start)), drift)
+            since = jnp.where(held, 0, since + 1)       # control steps since the release (0: released now)
+            set_ref = (release if settle == 0 else ~held) & (since == settle)
+            ref_pos = jnp.where(set_ref[:, None], pos, ref_pos)
+            slip = jnp.where(~held & (since > settle), jnp.maximum(slip, dist(pos, ref_pos)), slip)
+            rel_step = jnp.where(release, t + 1, rel_step)
+            capped = jnp.where(release, ~by_fingers, capped)
+            st = st.replace(info={**st.info, "hold": held & ~release})
+            return st, rel_step, capped, since, ref_pos, drift, slip
+
+        zeros, izeros = jnp.zeros(b), jnp.zeros(b, jnp.int32)
+        carry = (state, izeros, jnp.zeros(b, bool), izeros, start, zeros, zeros)
+        state, rel_step, capped, _, _, drift, slip = jax.lax.fori_loop(0, steps, body, carry)
+        return state, {"release_step": rel_step, "capped": capped, "hold_drift": drift, "slip": slip}
 
     def __call__(self, ids: np.ndarray, action: Sequence[float] | np.ndarray) -> dict[str, np.ndarray]:
         ids = np.asarray(ids, np.int64)
@@ -117,15 +239,15 @@ class ConstantTorqueRollout:
         actions = np.broadcast_to(actions.reshape(4), (len(ids), 4)) if actions.size == 4 else actions
         if actions.shape != (len(ids), 4):
             raise ValueError(f"action must be [4] or [{len(ids)}, 4], got {np.shape(action)}")
-        out = {"success": [], "unstable": [], "displacement": []}
+        out: dict[str, list] = {}
         for start in range(0, len(ids), self.batch):
             chunk = ids[start:start + self.batch]
             pad = self.batch - len(chunk)
             c_ids = np.concatenate([chunk, np.full(pad, chunk[0])]).astype(np.int32)
             c_act = np.concatenate([actions[start:start + len(chunk)], np.zeros((pad, 4), np.float32)])
             res = jax.device_get(self._fn(jnp.asarray(c_ids), jnp.asarray(c_act), self._rng))
-            for key, r in zip(out, res):
-                out[key].append(np.asarray(r)[: len(chunk)])
+            for key, r in res.items():
+                out.setdefault(key, []).append(np.asarray(r)[: len(chunk)])
         return {k: np.concatenate(v) for k, v in out.items()}
 
 
@@ -244,11 +366,15 @@ def perturbed_pregrasps(obj: objects_lib.ObjectModel, pset: pregrasps_lib.Pregra
 def physics_scores(name: str, pset: pregrasps_lib.PregraspSet | None = None, ids: np.ndarray | None = None,
                    num_trials: int = NUM_TRIALS, preset: str = "paper", batch: int = 4096, seed: int = 0,
                    back_off: bool = True, action: Sequence[float] = SCORE_ACTION, obj=None,
+                   score: str = DEFAULT_SCORE, release: ReleaseRule = ReleaseRule(),
                    verbose: bool = False, **overrides) -> tuple[np.ndarray, dict]:
     """Physics scores ``[len(ids)]`` (fractions of ``num_trials`` noisy trials held) of pre-grasps ``ids``.
 
-    Returns ``(scores, info)``; ``info`` says how they were computed (stored with the scores).
+    ``score``: one of ``SCORES`` (module doc); ``release`` is Kappler's rule (``score="kappler"`` only).
+    Returns ``(scores, info)``; ``info`` says how they were computed (stored with the scores as ``meta["score"]``).
     """
+    if score not in SCORES:
+        raise ValueError(f"unknown score {score!r}: expected one of {SCORES}")
     t0 = time.perf_counter()
     pset = pregrasps_lib.load(name) if pset is None else pset
     obj = objects_lib.load(name) if obj is None else obj
@@ -257,36 +383,93 @@ def physics_scores(name: str, pset: pregrasps_lib.PregraspSet | None = None, ids
     trials, shift = perturbed_pregrasps(obj, pset, ids, num_trials, seed, cfg.noise_pos_radius,
                                         cfg.noise_max_angle, back_off)
     t1 = time.perf_counter()
-    rollout = ConstantTorqueRollout(name, trials, _batch_for(len(trials), batch), preset, **overrides)
+    kappler = score == "kappler"
+    rollout = ConstantTorqueRollout(name, trials, _batch_for(len(trials), batch), preset,
+                                    release=release if kappler else None, **overrides)
     out = rollout(np.arange(len(trials)), action)
-    held = out["success"].reshape(len(ids), num_trials)
-    scores = held.mean(axis=1)
+    held_b = out["success"]
+    per = lambda x: np.asarray(x, np.float64).reshape(len(ids), num_trials).mean(axis=1)
     info = {
+        "score": score, "definition": SCORE_DEFINITIONS[score],
         "num_trials": num_trials, "preset": preset, "overrides": {k: repr(v) for k, v in overrides.items()},
         "episode_steps": cfg.episode_steps, "drop_duration": cfg.drop_duration, "drop_radius": cfg.drop_radius,
         "drop_force": cfg.drop_force, "action": list(action), "seed": seed, "back_off": back_off,
         "noise_pos_radius": cfg.noise_pos_radius, "noise_max_angle": cfg.noise_max_angle,
-        "success": "drop test passed after closing (mjx_grasp.baselines module doc)",
+        "impl": cfg.impl,
+        "success": ("held still until the fingers were done, then no slip and the drop test passed "
+                    "(mjx_grasp.baselines module doc)" if kappler
+                    else "drop test passed after closing (mjx_grasp.baselines module doc)"),
         "backed_off_fraction": float(np.mean(shift > 0)), "unstable_fraction": float(np.mean(out["unstable"])),
-        "n_scored": int(len(ids)), "seconds_noise": round(t1 - t0, 2),
-        "seconds_rollout": round(time.perf_counter() - t1, 2),
+        "n_scored": int(len(ids)),
     }
+    if kappler:
+        held_a = (out["slip"] <= cfg.drop_radius) & ~out["unstable"]
+        held = held_a & held_b
+        release_s = out["release_step"] * cfg.ctrl_dt
+        info.update(
+            release=release.as_dict(), release_cap_s=rule_cap_s(release, cfg),
+            release_s_quartiles=[round(float(x), 4) for x in np.percentile(release_s, [25, 50, 75])],
+            capped_fraction=float(np.mean(out["capped"])),
+            max_hold_drift=float(np.max(out["hold_drift"])),
+            slip_fraction=float(np.mean(~held_a)),
+            # Per scored pre-grasp (in the order of scored_ids): the share of trials passing (a) no slip and
+            # (b) the drop test; the score is the share passing both.
+            held_a=[round(float(x), 4) for x in per(held_a)], held_b=[round(float(x), 4) for x in per(held_b)])
+    else:
+        held = held_b
+    scores = per(held)
+    info.update(seconds_noise=round(t1 - t0, 2), seconds_rollout=round(time.perf_counter() - t1, 2))
     if verbose:
-        print(f"  score {name}: {len(ids)} pre-grasps x {num_trials} trials, mean {scores.mean():.3f}, "
-              f"backed off {info['backed_off_fraction']:.0%}, {time.perf_counter() - t0:.1f} s", flush=True)
+        extra = (f", released at {info['release_s_quartiles'][1]:.2f} s (median), by the cap "
+                 f"{info['capped_fraction']:.0%}, slipped {info['slip_fraction']:.0%}" if kappler else "")
+        print(f"  score {name} ({score}): {len(ids)} pre-grasps x {num_trials} trials, mean {scores.mean():.3f}, "
+              f"backed off {info['backed_off_fraction']:.0%}{extra}, {time.perf_counter() - t0:.1f} s", flush=True)
     return scores, info
 
 
+def rule_cap_s(release: ReleaseRule, cfg: env_lib.EnvConfig) -> float:
+    """The release cap in effect, s: the rule's, or the episode's length where that is shorter."""
+    return round(release.cap_steps(cfg.ctrl_dt, cfg.episode_steps) * cfg.ctrl_dt, 6)
+
+
+def score_kind(pset: pregrasps_lib.PregraspSet) -> str:
+    """Which score a set's stored scores are: one of ``SCORES``, ``"none"`` (never scored) or ``"unknown"``.
+
+    Sets scored before the choice existed (no ``meta["score"]["score"]``) hold drop-test scores."""
+    info = pset.meta.get("score")
+    if not info:
+        return "none"
+    if "score" in info:
+        return str(info["score"])
+    return "drop" if str(info.get("success", "")).startswith("drop test") else "unknown"
+
+
 def score_and_store(name: str, ids: np.ndarray | None = None, asset_dir=None, **kwargs) -> pregrasps_lib.PregraspSet:
-    """Compute the physics scores of pre-grasps ``ids`` (default all) and write them into the pre-grasp file."""
+    """Compute the physics scores of pre-grasps ``ids`` (default all) and write them into the pre-grasp file.
+
+    Scores of other pre-grasps are kept only if they are of the same score (`score_kind`); otherwise they become
+    NaN, so that one file never mixes two definitions."""
     pset = pregrasps_lib.load(name, asset_dir)
     ids = np.arange(len(pset)) if ids is None else np.asarray(ids, np.int64)
     scores, info = physics_scores(name, pset, ids, **kwargs)
     new = np.array(pset.score, np.float64)
+    if score_kind(pset) != info["score"]:
+        new[:] = np.nan
     new[ids] = scores
     info["scored_ids"] = "all" if len(ids) == len(pset) else [int(i) for i in ids]
     out = pset.with_scores(new, info)
     pregrasps_lib.save(out, asset_dir)
+    return out
+
+
+def stored_part_scores(pset: pregrasps_lib.PregraspSet, key: str = "held_b") -> np.ndarray:
+    """``[len(pset)]`` a stored Kappler criterion's per-pre-grasp share (``"held_a"`` no slip, ``"held_b"`` the drop
+    test; `physics_scores`) from ``meta["score"]``, NaN where the last scoring call did not score it or has none."""
+    info = pset.meta.get("score") or {}
+    out = np.full(len(pset), np.nan)
+    if key in info:
+        ids = np.arange(len(pset)) if info.get("scored_ids") == "all" else np.asarray(info["scored_ids"], np.int64)
+        out[ids] = np.asarray(info[key], np.float64)
     return out
 
 

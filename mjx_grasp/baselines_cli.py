@@ -4,6 +4,8 @@ Prints the table with 95 % Wilson intervals and writes ``table.md``, ``baselines
 under ``--out``. ``--compute-scores`` first runs the physics-score pass and writes the scores into the pre-grasp
 files (their content hash recomputed, ``meta["score"]`` the settings); without it the stored scores are used.
 ``--merge`` keeps the other objects' rows already in ``--out``, so that a full pass can run object by object.
+``--score kappler|drop`` picks the score's definition (``mjx_grasp.baselines`` module doc; default ``kappler``
+when computing); every row and the caption name the score its P>0.5 column used.
 The full pass is for a GPU; a CPU-sized run: ``--preset short --max-pregrasps 8 --num-trials 2 --batch 16``.
 """
 
@@ -24,8 +26,8 @@ import numpy as np
 from mjx_grasp import env as env_lib
 from mjx_grasp import objects as objects_lib
 from mjx_grasp import pregrasps as pregrasps_lib
-from mjx_grasp.baselines import (NUM_TRIALS, PAPER_TABLE2, constant_torque, first, p_above, score_and_store,
-                                 wilson_interval)
+from mjx_grasp.baselines import (DEFAULT_SCORE, NUM_TRIALS, PAPER_TABLE2, SCORES, ReleaseRule, constant_torque,
+                                 first, p_above, score_and_store, score_kind, stored_part_scores, wilson_interval)
 from mjx_grasp.io import write_text
 
 
@@ -52,6 +54,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--num-trials", type=int, default=NUM_TRIALS, help="noisy trials per pre-grasp (score)")
     ap.add_argument("--compute-scores", action="store_true",
                     help="run the physics-score pass first and write the scores into the pre-grasp files")
+    ap.add_argument("--score", default=None, choices=SCORES,
+                    help=f"the physics score's definition (default with --compute-scores: {DEFAULT_SCORE}; without "
+                         "it, the stored scores are reported, and naming a score checks that they are of it)")
+    ap.add_argument("--release-cap", type=float, default=ReleaseRule().cap,
+                    help="kappler score: latest release of the held object, s (default %(default)s)")
     ap.add_argument("--score-split", default="all", choices=["train", "test", "all"],
                     help="pre-grasps to score with --compute-scores (default all; the table needs only --split)")
     ap.add_argument("--no-guarded-approach", action="store_true",
@@ -73,6 +80,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     for n in names:
         if n not in objects_lib.OBJECTS:
             ap.error(f"unknown object {n!r}: expected 'all' or names from {objects_lib.OBJECTS}")
+    if args.release_cap <= 0:
+        ap.error(f"--release-cap must be > 0 s, got {args.release_cap}")
+    score = args.score or DEFAULT_SCORE
+    for name in names:   # every set is readable (and of the named score) before any work starts
+        try:
+            stored = pregrasps_lib.load(name, args.pregrasp_dir)
+        except (OSError, ValueError) as e:
+            ap.error(f"{name}: {e}")
+        if not args.compute_scores and args.score:
+            kind = score_kind(stored)
+            if kind != args.score:
+                ap.error(f"{name}: the stored scores are {kind!r} scores, not {args.score!r}: "
+                         f"add --compute-scores to compute them, or leave --score out to report the stored ones")
     if args.jax_cache:
         jax.config.update("jax_compilation_cache_dir", args.jax_cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
@@ -91,7 +111,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 ids = np.union1d(ids, first(pset.split(args.split), args.max_pregrasps))
             pset = score_and_store(name, ids, args.pregrasp_dir, num_trials=args.num_trials, preset=args.preset,
                                    batch=args.batch, seed=args.seed, back_off=not args.no_guarded_approach,
-                                   verbose=True, **overrides)
+                                   score=score, release=ReleaseRule(cap=args.release_cap), verbose=True,
+                                   **overrides)
         rep_ids = first(pset.split(args.split), args.max_pregrasps)
         pk, pn, missing = p_above(pset, rep_ids)
         if missing:
@@ -99,12 +120,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"(run with --compute-scores)", flush=True)
         row = {"object": name, "split": args.split, "preset": args.preset,
                "episode_steps": env_lib.make_config(args.preset, **overrides).episode_steps,
-               "num_trials": pset.meta.get("score", {}).get("num_trials", ""),
+               "num_trials": pset.meta.get("score", {}).get("num_trials", ""), "score": score_kind(pset),
                "p05_k": pk, "p05_n": pn, "p05_missing": missing, "p05_paper": PAPER_TABLE2[name][0],
                "ct_paper": PAPER_TABLE2[name][1]}
         if pn:
             lo, hi = wilson_interval(pk, pn)
             row.update(p05_pct=100 * pk / pn, p05_lo=100 * lo, p05_hi=100 * hi)
+        if row["score"] == "kappler":   # the other reading: the drop test alone, without the no-slip criterion
+            bk, bn, _ = p_above(pset.with_scores(stored_part_scores(pset, "held_b")), rep_ids)
+            row.update(p05_drop_only_k=bk, p05_drop_only_n=bn)
+            print(f"  P>0.5 {_pct(pk, pn)}; counting the drop test alone (no slip check): {_pct(bk, bn)}", flush=True)
         if not args.skip_ct:
             ct = constant_torque(name, pset, args.split, args.preset, batch=args.batch,
                                  max_pregrasps=args.max_pregrasps, verbose=True, **overrides)
@@ -124,32 +149,35 @@ def main(argv: Sequence[str] | None = None) -> int:
         old = json.loads((out / "baselines.json").read_text()).get("rows", [])
         rows = [r for r in old if r["object"] not in names] + rows
         rows.sort(key=lambda r: objects_lib.OBJECTS.index(r["object"]))
-    settings = {(r["split"], r["preset"], r["episode_steps"], r["num_trials"], r.get("max_pregrasps")) for r in rows}
+    settings = {(r["split"], r["preset"], r["episode_steps"], r["num_trials"], r.get("max_pregrasps"),
+                 r.get("score", "unknown")) for r in rows}
     if len(settings) == 1:
         caption = (f"Baselines on the {args.split} split, preset {args.preset!r} (episode {rows[0]['episode_steps']} "
-                   f"steps), physics score from {rows[0]['num_trials'] or '?'} trials"
+                   f"steps), physics score {rows[0].get('score', 'unknown')!r} from {rows[0]['num_trials'] or '?'} "
+                   f"trials"
                    + (f", first {args.max_pregrasps} pre-grasps per split" if args.max_pregrasps else ""))
     else:
         caption = "Baselines (rows of different settings, see baselines.csv)"
     lines = [
         caption + ". Success %, [95 % Wilson interval], (k/n); paper: Table II.",
         "",
-        "| object | P>0.5 ours | P>0.5 paper | CT ours | CT paper | CT action (flex, spread) | CT train |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| object | P>0.5 ours | score | P>0.5 paper | CT ours | CT paper | CT action (flex, spread) | CT train |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         ct = _pct(r["ct_k"], r["ct_n"]) if "ct_k" in r else "skipped"
         act = f"({r['ct_flex']:g}, {r['ct_spread']:g})" if "ct_k" in r else ""
         tr = f"{r['ct_train_pct']:.1f}" if "ct_k" in r else ""
-        lines.append(f"| {r['object']} | {_pct(r['p05_k'], r['p05_n'])} | {r['p05_paper']:.1f} | {ct} | "
+        lines.append(f"| {r['object']} | {_pct(r['p05_k'], r['p05_n'])} | {r.get('score', 'unknown')} | "
+                     f"{r['p05_paper']:.1f} | {ct} | "
                      f"{r['ct_paper']:.1f} | {act} | {tr} |")
     table = "\n".join(lines)
     print()
     print(table)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "table.md", table + "\n")
-    cols = ["object", "split", "preset", "episode_steps", "num_trials", "max_pregrasps", "p05_k", "p05_n", "p05_missing", "p05_pct",
-            "p05_lo", "p05_hi", "p05_paper", "ct_k", "ct_n", "ct_pct", "ct_lo", "ct_hi", "ct_paper", "ct_flex",
+    cols = ["object", "split", "preset", "episode_steps", "score", "num_trials", "max_pregrasps", "p05_k", "p05_n", "p05_missing", "p05_pct",
+            "p05_lo", "p05_hi", "p05_drop_only_k", "p05_drop_only_n", "p05_paper", "ct_k", "ct_n", "ct_pct", "ct_lo", "ct_hi", "ct_paper", "ct_flex",
             "ct_spread", "ct_train_pct", "seconds"]
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")

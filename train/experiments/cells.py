@@ -93,7 +93,7 @@ def p_cell(pset, ids: np.ndarray, paper: float | None) -> Cell:
         note = (f"{missing} of {len(ids)} pre-grasps have no physics score (run python -m mjx_grasp.baselines "
                 f"--compute-scores)")
     return Cell("P>0.5", k=k, n=n, per_seed=[(k, n)] if n else [], paper=paper, note=note,
-                detail={"missing_scores": missing})
+                detail={"missing_scores": missing, "score": baselines.score_kind(pset)})
 
 
 def compare(a: Cell, b: Cell) -> str:
