@@ -1,14 +1,16 @@
 """Tests of mjx_grasp.baselines: Wilson intervals, the CT grid search, the physics score.
 
-One compiled rollout shape serves the whole module: donut (the cheapest object to compile), 8 scenes, the
-``tiny`` preset with a 0.2 s closing phase (``EPISODE``); every rollout here pads its pre-grasp table to the
-same size, so later rollouts hit the persistent compilation cache of the first (docs/paper.md, "Fast tests").
-The three MJX tests are marked slow (about 40-50 s of compile on 2 cores when the cache is cold, 10 s of
-tracing each after).
+Two compiled rollout shapes serve the whole module, both donut (the cheapest object to compile), 8 scenes, the
+``tiny`` preset with a 0.2 s closing phase (``EPISODE``): the free-object one (CT and the ``drop`` score) and
+the held-object one (the ``kappler`` score, always under ``RULE``). Every rollout here pads its pre-grasp table
+to the same size, so later rollouts hit the persistent compilation cache of the first (docs/paper.md, "Fast
+tests"). The MJX tests are marked slow (about 40-50 s of compile a shape on 2 cores when the cache is cold,
+10 s of tracing each after).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -20,6 +22,10 @@ from mjx_grasp.math import mat_to_quat_np
 
 EPISODE = {"episode_steps": 20}   # 0.2 s of closing: the held pre-grasp below is closed by then (C MuJoCo)
 BATCH = 8
+# Kappler's closing with a cap inside the episode: the side grasp's fingers all touch by about 0.1 s (C MuJoCo,
+# 0.08-0.12 s on the 4 and 2 cm donut tubes), the far one's are still swinging at 0.15 s.
+RULE = B.ReleaseRule(cap=0.15)
+CAP_STEPS = 15
 
 
 def _side_grasp(palm_x: float, spread: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -37,15 +43,23 @@ def donut():
 
 @pytest.fixture(scope="module")
 def hold_and_miss():
-    """Two pre-grasps: a side grasp 1 cm off the ring (holds), the same 0.4 m away (fingers cannot reach)."""
-    (p0, q0), (p1, q1) = _side_grasp(0.06), _side_grasp(0.4)
+    """Two pre-grasps: a side grasp 2-3 mm off the ring (holds), the same 0.4 m away (fingers cannot reach)."""
+    (p0, q0), (p1, q1) = _side_grasp(0.053), _side_grasp(0.4)
     return P.PregraspSet(object="donut", palm_pos=np.stack([p0, p1]), palm_quat=np.stack([q0, q1]),
                          spread=np.zeros(2), train=np.ones(2, bool), score=np.full(2, np.nan))
 
 
 @pytest.fixture(scope="module")
 def scores(hold_and_miss, donut):
-    return B.physics_scores("donut", hold_and_miss, num_trials=4, preset="tiny", batch=BATCH, obj=donut, **EPISODE)
+    return B.physics_scores("donut", hold_and_miss, num_trials=4, preset="tiny", batch=BATCH, obj=donut,
+                            release=RULE, **EPISODE)
+
+
+@pytest.fixture(scope="module")
+def held_trials(hold_and_miss):
+    """The two pre-grasps without noise under Kappler's closing (the same compiled shape as ``scores``)."""
+    roll = B.ConstantTorqueRollout("donut", hold_and_miss, BATCH, "tiny", release=RULE, **EPISODE)
+    return roll(np.array([0, 1]), B.SCORE_ACTION)
 
 
 # -- Wilson interval ---------------------------------------------------------------------------------------------
@@ -125,9 +139,54 @@ def test_ct_selects_on_train_only(hold_and_miss):
 def test_physics_score_hold_and_miss(scores):
     s, info = scores
     assert s.shape == (2,)
-    assert s[0] >= 0.75, f"the side grasp should hold under pose noise, score {s[0]}"
+    assert s[0] >= 0.5, f"the side grasp should hold under pose noise, score {s[0]}"
     assert s[1] == 0.0, f"a palm 0.4 m away cannot hold, score {s[1]}"
     assert info["num_trials"] == 4 and info["episode_steps"] == 20
+    assert (info["score"], info["definition"]) == ("kappler", "kappler-freeze-v1")
+    assert info["release"]["cap"] == 0.15 and info["release_cap_s"] == pytest.approx(0.15)
+    assert info["capped_fraction"] >= 0.5            # every trial of the far pre-grasp
+    assert info["max_hold_drift"] < 1e-5
+    assert info["held_b"][1] == 0.0 and len(info["held_a"]) == 2
+    assert min(info["held_a"][0], info["held_b"][0]) >= s[0]      # the score needs both (a) and (b)
+
+
+@pytest.mark.slow
+def test_kappler_hold_then_release(held_trials):
+    """The hold: the object does not move until all fingers touch it, then the fingers' push moves it."""
+    r = held_trials
+    assert r["release_step"][0] < CAP_STEPS and not r["capped"][0], r
+    assert r["hold_drift"][0] < 1e-5, f"the held object moved {r['hold_drift'][0]} m before its release"
+    assert r["slip"][0] > 1e-3, "after the release the fingers should push the object (2 against 1)"
+    assert r["success"][0] and not r["unstable"][0]
+
+
+@pytest.mark.slow
+def test_kappler_c_twin_agrees(held_trials, hold_and_miss):
+    """benchmarks/solver_fidelity.py's C MuJoCo twin of the held closing: same outcomes, same release (+-1 step)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import solver_fidelity as SF
+
+    from mjx_grasp import env as env_lib, scene as scene_lib
+
+    cfg = env_lib.make_config("tiny", **EPISODE)
+    pos, quat = hold_and_miss.object_pose_in_hand()
+    c = SF.pose_outcomes("donut", scene_lib.SceneConfig(), pos, quat, hold_and_miss.spread, EPISODE["episode_steps"],
+                         np.array(B.SCORE_ACTION), cfg, RULE)
+    np.testing.assert_array_equal(SF.score_success(c, "kappler", cfg), held_trials["success"])
+    assert np.all(np.abs(c["release_step"] - held_trials["release_step"]) <= 1), (c, held_trials)
+    np.testing.assert_array_equal(c["capped"], held_trials["capped"])
+
+
+@pytest.mark.slow
+def test_kappler_miss_released_at_cap(held_trials):
+    """Fingers that touch nothing within the cap (still closing): released at the cap, and the trial fails."""
+    r = held_trials
+    assert r["release_step"][1] == CAP_STEPS and r["capped"][1]
+    assert r["slip"][1] == 0.0 and r["hold_drift"][1] < 1e-5       # nothing touched it
+    assert not r["success"][1]
 
 
 def test_perturbed_trials(hold_and_miss, donut):
@@ -165,15 +224,66 @@ def test_ct_runs(hold_and_miss):
 def test_score_and_store(tmp_path):
     stored = P.load("donut")
     pset = stored.with_scores(np.full(len(stored), np.nan))   # unscored: the committed file holds scores
+    pset.meta.pop("score", None)
     P.save(pset, tmp_path)
+    assert B.score_kind(P.load("donut", tmp_path)) == "none"
     out = B.score_and_store("donut", np.array([0, 1]), tmp_path, num_trials=4, preset="tiny", batch=BATCH,
-                            **EPISODE)
+                            release=RULE, **EPISODE)
     back = P.load("donut", tmp_path)                    # hash recomputed over the new scores
     assert np.all(np.isfinite(back.score[:2])) and np.all(np.isnan(back.score[2:]))
     np.testing.assert_array_equal(back.score, out.score)
     assert back.meta["score"]["num_trials"] == 4 and back.meta["counts"] == pset.meta["counts"]
+    assert back.meta["score"]["score"] == "kappler" and B.score_kind(back) == "kappler"
     k, n, missing = B.p_above(back, np.arange(10))
     assert n == 2 and missing == 8 and k == int(np.sum(back.score[:2] > 0.5))
+    held_b = B.stored_part_scores(back, "held_b")           # the drop test alone, per pre-grasp
+    assert np.all(held_b[:2] >= back.score[:2]) and np.all(np.isnan(held_b[2:]))
+
+
+def test_score_and_store_never_mixes_scores(tmp_path, monkeypatch):
+    """Scoring some pre-grasps with another definition clears the others (the physics is faked here)."""
+    stored = P.load("donut")
+    P.save(stored.with_scores(np.full(len(stored), 0.25), {"score": "kappler"}), tmp_path)
+
+    def fake(name, pset, ids, score="kappler", **kw):
+        return np.ones(len(ids)), {"score": score}
+    monkeypatch.setattr(B, "physics_scores", fake)
+    same = B.score_and_store("donut", np.array([2]), tmp_path, score="kappler")
+    assert same.score[2] == 1.0 and np.all(np.delete(same.score, 2) == 0.25)
+    other = B.score_and_store("donut", np.array([2]), tmp_path, score="drop")
+    assert B.score_kind(P.load("donut", tmp_path)) == "drop"
+    assert other.score[2] == 1.0 and np.all(np.isnan(np.delete(other.score, 2)))
+
+
+def test_score_kind_of_stored_sets():
+    """Sets scored before the choice existed hold drop-test scores; the CLI refuses to report them as another."""
+    from mjx_grasp import baselines_cli
+
+    meta = {"score": {"success": "drop test passed after closing (mjx_grasp.baselines module doc)"}}
+    g = P.PregraspSet(object="donut", palm_pos=np.zeros((1, 3)), palm_quat=np.array([[1.0, 0, 0, 0]]),
+                      spread=np.zeros(1), train=np.ones(1, bool), score=np.zeros(1), meta=meta)
+    assert B.score_kind(g) == "drop"
+    assert B.score_kind(g.with_scores(g.score, {"score": "kappler"})) == "kappler"
+    assert B.score_kind(dataclasses.replace(g, meta={})) == "none"
+    stored = B.score_kind(P.load("donut"))
+    other = next(s for s in B.SCORES if s != stored)
+    with pytest.raises(SystemExit) as e:
+        baselines_cli.main(["--objects", "donut", "--score", other, "--skip-ct", "--jax-cache", ""])
+    assert e.value.code == 2
+    with pytest.raises(ValueError, match="unknown score"):
+        B.physics_scores("donut", g, score="grasp")
+
+
+def test_release_rule():
+    rule = B.ReleaseRule()
+    assert rule.cap_steps(0.01, 1000) == 200 and rule.cap_steps(0.01, 100) == 100
+    assert B.ReleaseRule(settle=0.5).settle_steps(0.01) == 50
+    touching = np.array([[True, False, False]] * 4)
+    angle = np.array([[0.3, np.radians(139.5), 0.3]] * 4)
+    speed = np.array([[2.0, 2.0, 0.01]] * 4)
+    got = B.fingers_done(touching, angle, speed, 0.05, rule)
+    np.testing.assert_array_equal(got[0], [True, True, False])            # no stall before 0.1 s
+    np.testing.assert_array_equal(B.fingers_done(touching, angle, speed, 0.2, rule)[0], [True, True, True])
 
 
 def test_batch_for():
