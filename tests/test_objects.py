@@ -17,7 +17,16 @@ from mjx_grasp.gen import assembly, recipes
 from mjx_grasp.math import quat_to_mat_np
 
 # The stated masses (docs/assets.md, "Objects"); build() must hit them within 2 %.
-STATED_MASS = {"donut": 0.100, "bottle": 0.500, "hammer": 0.600, "drill": 1.300, "tape": 0.150}
+STATED_MASS = {"donut": 0.100, "bottle": 0.500, "hammer": 0.665, "drill": 0.895, "tape": 0.180}
+# The documented dimensions (docs/assets.md, "Objects", where each figure's source is given), metres.
+DOCUMENTED_MM = {
+    "donut": {"outer_diameter": 100.0, "hole_diameter": 60.0, "tube_diameter": 20.0},
+    "tape": {"outer_diameter": 100.0, "hole_diameter": 76.0, "width": 48.0},
+    "bottle": {"body_diameter": 60.0, "height": 255.0, "body_height": 175.0, "neck_diameter": 25.0,
+               "cap_diameter": 30.0},
+    "hammer": {"length": 300.0, "handle_diameter": 25.0},
+    "drill": {"battery_length": 110.0, "height": 234.0},
+}
 UNIFORM = ("donut", "bottle", "tape")        # one density: the visual mesh's centroid is the COM
 COMPOSITE = ("hammer", "drill")              # several densities: checked by independent grid integration
 
@@ -66,6 +75,38 @@ def test_mass_and_inertia(name, built):
     assert a + b >= c * (1 - 1e-9)  # triangle inequality of the principal moments (a <= b <= c)
     if name in UNIFORM:
         np.testing.assert_allclose(m.visual.to_trimesh().center_mass, 0.0, atol=2e-3)
+
+
+def _dimensions_mm(m: O.ObjectModel) -> dict[str, float]:
+    """The documented dimensions of a stored object, measured on its visual mesh and pieces (mm)."""
+    v = m.visual.vertices
+    rad = np.linalg.norm(v[:, :2], axis=1)
+    ext = 1e3 * (v.max(axis=0) - v.min(axis=0))
+    piece = {p.name: p for p in m.pieces}
+    if m.name in ("donut", "tape"):
+        out = {"outer_diameter": 2e3 * rad.max(), "hole_diameter": 2e3 * rad.min()}
+        out["tube_diameter" if m.name == "donut" else "width"] = ext[2]
+        return out
+    if m.name == "bottle":
+        z = 1e3 * (v[:, 2] - v[:, 2].min())
+        side = rad > 1e-6
+        return {"body_diameter": 2e3 * rad.max(), "height": ext[2],
+                "body_height": float(z[side & (rad > rad.max() - 1e-6)].max()),
+                "neck_diameter": 2e3 * rad[side & (z > 200) & (z < 236)].max(),
+                "cap_diameter": 2e3 * rad[side & (z > 238)].max()}
+    if m.name == "hammer":
+        return {"length": ext[0], "handle_diameter": 2e3 * piece["handle"].size[0]}
+    return {"battery_length": 2e3 * piece["battery"].size[0], "height": ext[2]}
+
+
+@pytest.mark.parametrize("name", O.OBJECTS)
+def test_documented_dimensions_and_mass(name):
+    """The stored assets have the dimensions and mass that docs/assets.md states (and sources) for them."""
+    m = O.load(name)
+    assert m.mass == pytest.approx(STATED_MASS[name], rel=1e-6)
+    got = _dimensions_mm(m)
+    for key, want in DOCUMENTED_MM[name].items():
+        assert got[key] == pytest.approx(want, abs=0.05), f"{name} {key}: {got[key]:.2f} mm, documented {want} mm"
 
 
 def _grid_mass_properties(parts: tuple[assembly.MassPart, ...], h: float = 0.002):

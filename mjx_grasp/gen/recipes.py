@@ -29,8 +29,11 @@ STEEL_DENSITY = 7850.0  # kg/m^3
 
 
 def _donut():
-    R, r, mass = 0.030, 0.020, 0.100     # 10 cm across (2R + 2r), tube radius 2 cm, 2 cm hole
-    n = 10                                # ring of 10 capsules: axis within +-0.75 mm of the true tube centre
+    # A ring toy (ring toss / dive ring). No source gives a ring toy's sizes: 100 mm across and 0.10 kg assumed;
+    # the 20 mm tube (60 mm hole) is chosen so the hand's 25 mm medial link passes through the hole with 17 mm
+    # to spare (docs/assets.md, issue 21 section 2). A solid 1100 kg/m^3 rubber ring of this size is 0.087 kg.
+    R, r, mass = 0.040, 0.010, 0.100     # tube centre-line radius, tube radius, kg: 100 mm across, 60 mm hole
+    n = 10                                # ring of 10 capsules: axis within +-1.0 mm of the true tube centre
     torus = trimesh.creation.torus(R, r, major_sections=48, minor_sections=20)
     torus = trimesh.Trimesh(vertices=torus.vertices, faces=torus.faces, process=False)
     # Polygon vertex radius chosen so that the capsule axes average the true centre-line radius R.
@@ -41,7 +44,10 @@ def _donut():
 
 
 def _tape():
-    r_in, r_out, h, mass = 0.0375, 0.050, 0.050, 0.150
+    # A duct-tape roll: 48 mm wide (1 7/8 in, the usual duct tape width) [src]; a 76 mm (3 in) core [assumed:
+    # the usual core size], 100 mm across [assumed]; 0.18 kg [assumed: the tape's annulus at ~1100 kg/m^3, 0.17 kg,
+    # plus ~10 g of core]. docs/assets.md, issue 21 section 1.
+    r_in, r_out, h, mass = 0.038, 0.050, 0.048, 0.180
     n = 12                                # 12 wedges of 8 vertices; faces within ~0.9 mm of the true cylinders
     ann = trimesh.creation.annulus(r_min=r_in, r_max=r_out, height=h, sections=96)
     ann = trimesh.Trimesh(vertices=ann.vertices, faces=ann.faces, process=False)
@@ -57,10 +63,13 @@ def _tape():
 
 
 def _bottle():
+    # A slim 0.5 L PET bottle [assumed: a real kind, not a measured one]: the average 500 mL PET bottle is 70 mm
+    # across [src: a bottle maker's size guide], which leaves the open hand 2.5 mm (docs/assets.md, issue 21
+    # section 2); a 60 mm body leaves 7.5 mm. 175 mm of body hold 0.5 L; 0.50 kg = 0.5 L of water + ~20 g PET.
     mass = 0.500
-    r_body, z_body = 0.035, 0.160        # 7 cm body, 16 cm tall
-    r_neck, z_neck = 0.0125, 0.200       # shoulder narrows to the neck at 20 cm
-    r_cap, z_cap0, z_top = 0.015, 0.232, 0.250
+    r_body, z_body = 0.030, 0.175        # 60 mm body, 175 mm tall
+    r_neck, z_neck = 0.0125, 0.205       # shoulder narrows to the 25 mm neck at 205 mm [assumed]
+    r_cap, z_cap0, z_top = 0.015, 0.237, 0.255   # 30 mm cap on a 28 mm (PCO 1881) finish [assumed], 255 mm tall
     profile = np.array([
         [0.0, 0.0], [r_body, 0.0], [r_body, z_body], [r_neck, z_neck], [r_neck, z_cap0],
         [r_cap, z_cap0], [r_cap, z_top], [0.0, z_top],
@@ -82,7 +91,10 @@ def _bottle():
 
 
 def _hammer():
-    total = 0.600
+    # YCB 048_hammer's mass, 0.665 kg [src: the YCB object list's masses]. The shape (300 mm, 25 mm round handle,
+    # steel head) is assumed: the handle fits the hand as it is (docs/assets.md, issue 21 section 2). The head is
+    # steel; the handle takes the rest (0.234 kg, ~1660 kg/m^3: a fibreglass-composite handle).
+    total = 0.665
     length = 0.300                       # grip end (x = 0) to the top of the head
     hx = hz = 0.013                      # head cross-section 2.6 x 2.6 cm
     hy = 0.025                           # head block 5 cm along y
@@ -120,20 +132,23 @@ def _hammer():
 
 
 def _drill():
+    # YCB 035_power_drill's mass, 0.895 kg [src: the YCB object list's masses]; the shape and the split
+    # (battery, body, chuck, handle: the former 0.45 / 0.60 / 0.15 / 0.10 kg scaled to 0.895) are assumed.
     # battery 11 x 7.5 x 6.5 cm at the bottom; vertical grip 4.4 x 3.3 cm; motor body a 6.4 cm capsule on top.
     bat_lo, bat_hi = (-0.055, -0.0375, 0.0), (0.055, 0.0375, 0.065)
     hnd_lo, hnd_hi = (-0.022, -0.0165, 0.055), (0.022, 0.0165, 0.200)   # runs into battery and body
     r_body, z_axis = 0.032, 0.202
     b0, b1 = np.array([-0.030, 0.0, z_axis]), np.array([0.090, 0.0, z_axis])
+    scale = 0.895 / 1.300
     nc = 12
     chuck_pts = np.vstack([geometry.ring(geometry.area_matched_radius(0.020, nc), nc, 0.110, 0),
                            geometry.ring(geometry.area_matched_radius(0.015, nc), nc, 0.165, 0)])
     chuck_pts[:, 2] += z_axis
     parts = [
-        ("battery", geometry.box_mesh(bat_lo, bat_hi), None, 0.45),
-        ("body", geometry.capsule_mesh(r_body, b0, b1), None, 0.60),
-        ("chuck", geometry.hull_mesh(chuck_pts), None, 0.15),
-        ("handle", geometry.box_mesh(hnd_lo, hnd_hi), None, 0.10),
+        ("battery", geometry.box_mesh(bat_lo, bat_hi), None, 0.45 * scale),
+        ("body", geometry.capsule_mesh(r_body, b0, b1), None, 0.60 * scale),
+        ("chuck", geometry.hull_mesh(chuck_pts), None, 0.15 * scale),
+        ("handle", geometry.box_mesh(hnd_lo, hnd_hi), None, 0.10 * scale),
     ]
     pieces = [
         assembly.box_piece("battery", bat_lo, bat_hi),
