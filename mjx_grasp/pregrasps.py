@@ -4,12 +4,14 @@ One object's set, arrays of length N in the object frame (origin at the COM, see
 ``palm_pos [N, 3]`` m, the palm site (centre of the palm's contact surface); ``palm_quat [N, 4]`` (w, x, y, z),
 the palm frame, whose +z is the approach direction towards the object; ``spread [N]`` rad, the spread preshape
 of fingers 1 and 2; ``train [N]`` bool, the fixed 70/30 split; ``score [N]``, the physics score (fraction of
-noisy open-loop trials held, `mjx_grasp.baselines`), NaN until computed.
+noisy open-loop trials held, `mjx_grasp.baselines`), NaN until computed; ``region [N]`` int, the index of the
+graspable region the generator drew the entry from, into ``meta["regions"]`` (-1: none, e.g. handmade sets).
 
 Stored as ``assets/pregrasps/<name>.npz`` (no pickles) with a format version and a SHA-256 over the name, the
-version and the five arrays (`content_hash`; it covers the split and the scores); `load` refuses a file that is
-missing, unreadable, of another version or off its hash. The sets are made by `mjx_grasp.gen.pregrasp_generator`
-(``python -m mjx_grasp.pregrasps``); how and why: docs/assets.md, "Pre-grasps"; docs/paper.md, "Pre-grasps".
+version and the six arrays (`content_hash`; it covers the split, the regions and the scores); `load` refuses a
+file that is missing, unreadable, of another version or off its hash. The sets are made by
+`mjx_grasp.gen.pregrasp_generator` (``python -m mjx_grasp.pregrasps``); how and why: docs/assets.md,
+"Pre-grasps"; docs/paper.md, "Pre-grasps".
 """
 
 from __future__ import annotations
@@ -28,12 +30,14 @@ from mjx_grasp import hand as hand_lib
 from mjx_grasp import io
 from mjx_grasp.math import mat_to_quat_np, quat_to_mat_np
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+# What each older format version was, for the error that refuses it.
+_OLD_VERSIONS = {1: "the sets made before issue 21's objects and grasp regions"}
 DEFAULT_ASSET_DIR = Path(__file__).resolve().parents[1] / "assets" / "pregrasps"
 GENERATE_CMD = "python -m mjx_grasp.pregrasps --objects all"
 TEST_FRACTION = 0.3
 PENETRATION_TOL = 0.001   # m: no stored pre-grasp starts with the open hand deeper than this in the object
-_FIELDS = ("palm_pos", "palm_quat", "spread", "train", "score")
+_FIELDS = ("palm_pos", "palm_quat", "spread", "train", "score", "region")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,11 +54,17 @@ class PregraspSet:
     spread: np.ndarray
     train: np.ndarray
     score: np.ndarray
+    region: np.ndarray | None = None     # [N] int64; None: -1 (no region) for every entry
     meta: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         n = len(self.spread)
-        shapes = {"palm_pos": (n, 3), "palm_quat": (n, 4), "spread": (n,), "train": (n,), "score": (n,)}
+        region = np.full(n, -1, np.int64) if self.region is None else np.asarray(self.region)
+        if region.dtype.kind not in "iu" and region.size:
+            raise ValueError(f"pre-grasps of {self.object!r}: region has dtype {region.dtype}, expected integers")
+        object.__setattr__(self, "region", region.astype(np.int64))
+        shapes = {"palm_pos": (n, 3), "palm_quat": (n, 4), "spread": (n,), "train": (n,), "score": (n,),
+                  "region": (n,)}
         for name, shape in shapes.items():
             got = np.shape(getattr(self, name))
             if got != shape:
@@ -93,7 +103,7 @@ class PregraspSet:
         ids = np.asarray(ids)
         return dataclasses.replace(self, palm_pos=self.palm_pos[ids], palm_quat=self.palm_quat[ids],
                                    spread=self.spread[ids], train=self.train[ids], score=self.score[ids],
-                                   meta=dict(self.meta))
+                                   region=self.region[ids], meta=dict(self.meta))
 
     def with_scores(self, score: np.ndarray, info: dict | None = None) -> "PregraspSet":
         """A copy with ``score`` replaced (and ``info`` about how it was computed stored in ``meta["score"]``)."""
@@ -146,12 +156,14 @@ def split_mask(n: int, seed: int, test_fraction: float = TEST_FRACTION) -> np.nd
 def _canonical(name: str, a) -> np.ndarray:
     if name == "train":
         return np.ascontiguousarray(np.asarray(a, bool))
+    if name == "region":
+        return np.ascontiguousarray(np.asarray(a, "<i8"))
     a = np.ascontiguousarray(np.asarray(a, "<f8"))
     return np.where(np.isnan(a), np.nan, a)  # one NaN bit pattern
 
 
 def content_hash(pset: PregraspSet) -> str:
-    """Hex SHA-256 of the object name, the format version and the five arrays (dtype, shape and bytes)."""
+    """Hex SHA-256 of the object name, the format version and the six arrays (dtype, shape and bytes)."""
     h = hashlib.sha256()
     h.update(f"mjx_grasp.pregrasps/v{FORMAT_VERSION}\0{pset.object}\0".encode())
     for name in _FIELDS:
@@ -175,8 +187,9 @@ def save(pset: PregraspSet, asset_dir: str | os.PathLike | None = None) -> Path:
 
 
 def restore_hint(name: str, asset_dir: str | os.PathLike | None = None) -> str:
-    """How to get a damaged pre-grasp file back. The shipped files carry physics scores from a GPU pass (see
-    ``meta["score"]``), which regenerating alone would drop: restore them from git, or regenerate *and* re-score."""
+    """How to get a damaged or outdated pre-grasp file back. A shipped file may carry physics scores from a GPU
+    pass (``meta["score"]``), which regenerating alone would drop: restore it from git, or regenerate *and*
+    re-score."""
     from mjx_grasp.objects import OBJECTS
 
     if name not in OBJECTS:   # a user mesh's pre-grasps (train.cli --mesh): made from the mesh, not scored
@@ -186,8 +199,8 @@ def restore_hint(name: str, asset_dir: str | os.PathLike | None = None) -> str:
     regen = f"python -m mjx_grasp.pregrasps --objects {name}" + ("" if asset_dir is None else f" --out {asset_dir}")
     if asset_dir is None or Path(asset_dir).resolve() == DEFAULT_ASSET_DIR.resolve():
         rel = path_of(name).relative_to(DEFAULT_ASSET_DIR.parents[1])
-        return (f"restore the shipped file with `git checkout -- {rel}` (its physics scores took a GPU pass to "
-                f"compute), or regenerate and re-score it: `{regen}`, then `{score}` (the scores need a GPU)")
+        return (f"restore the shipped file with `git checkout -- {rel}` (any physics scores in it took a GPU pass "
+                f"to compute), or regenerate and re-score it: `{regen}`, then `{score}` (the scores need a GPU)")
     return f"regenerate and re-score it: `{regen}`, then `{score}` (the scores need a GPU)"
 
 
@@ -204,7 +217,8 @@ def load(name: str, asset_dir: str | os.PathLike | None = None) -> PregraspSet:
                 raise ValueError("no format_version entry")
             version = int(z["format_version"])
             if version != FORMAT_VERSION:
-                raise _VersionError(f"pre-grasp file {path} has format version {version}, this code reads "
+                what = f" ({_OLD_VERSIONS[version]})" if version in _OLD_VERSIONS else ""
+                raise _VersionError(f"pre-grasp file {path} has format version {version}{what}; this code reads "
                                     f"version {FORMAT_VERSION}; {hint}")
             missing = {"object", "content_hash", "meta", *_FIELDS} - files
             if missing:

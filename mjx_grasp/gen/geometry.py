@@ -14,6 +14,7 @@ from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from mjx_grasp.math import quat_to_mat_np, quat_z_to_np
+from mjx_grasp.objects import Piece
 
 
 def area_matched_radius(r: float, n: int) -> float:
@@ -115,3 +116,27 @@ def inside_convex(mesh: trimesh.Trimesh, pts: np.ndarray, eps: float = 1e-7) -> 
     """[N] bool: points inside or on the boundary of a convex mesh."""
     eq = ConvexHull(mesh.vertices).equations
     return (pts @ eq[:, :3].T + eq[:, 3]).max(axis=1) <= eps
+
+
+def piece_signed_distance(p: Piece, pts: np.ndarray) -> np.ndarray:
+    """[N] signed distance (m, negative inside) from points ``pts [N, 3]`` (object frame) to a collision piece.
+
+    Exact for capsules, boxes and spheres; for mesh pieces the largest distance to a face plane, which is exact
+    inside and a lower bound outside (exact where the nearest feature is a face).
+    """
+    pts = np.asarray(pts, float)
+    if p.kind == "mesh":
+        eq = ConvexHull(p.vertices).equations
+        return (pts @ eq[:, :3].T + eq[:, 3]).max(axis=1)
+    local = (pts - p.pos) @ quat_to_mat_np(p.quat)
+    if p.kind == "capsule":
+        r, hl = p.size
+        axis_pt = np.zeros_like(local)
+        axis_pt[:, 2] = np.clip(local[:, 2], -hl, hl)
+        return np.linalg.norm(local - axis_pt, axis=1) - r
+    if p.kind == "box":
+        q = np.abs(local) - p.size
+        return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+    if p.kind == "sphere":
+        return np.linalg.norm(local, axis=1) - p.size[0]
+    raise ValueError(f"unknown piece kind {p.kind!r}")

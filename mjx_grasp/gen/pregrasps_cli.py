@@ -1,6 +1,7 @@
 """``python -m mjx_grasp.pregrasps``: generate the pre-grasp files assets/pregrasps/<object>.npz (unscored).
 
-Prints one Markdown row per object: candidates examined, rejected by each check, kept, the split, the time.
+Prints one Markdown row per object: candidates examined, rejected by each check, kept, the region mix, the
+split, the time.
 Scores are a separate, GPU-sized pass: ``python -m mjx_grasp.baselines --compute-scores``.
 """
 
@@ -28,17 +29,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name in names:
         if name not in objects_lib.OBJECTS:
             ap.error(f"unknown object {name!r}: expected 'all' or names from {objects_lib.OBJECTS}")
-    print("| object | generated | rejected: geometry | rejected: intersection | rejected: approach path "
-          "| rejected: reach | kept | train/test | seconds | file |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| object | generated | rejected: geometry | intersection | approach path | reach: opposition | "
+          "knuckle only | region | pre-shape adjusted | kept | region mix | train/test | seconds | file |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for name in names:
         t0 = time.perf_counter()
         pset = generate(objects_lib.load(name), n=args.n, seed=args.seed)
         path = save(pset, args.out)
         c = pset.meta["counts"]
+        mix = ", ".join(f"{k} {v}" for k, v in pset.meta["region_mix"].items())
         print(f"| {name} | {c['generated']} | {c['rejected_geometry']} | {c['rejected_intersection']} | "
-              f"{c['rejected_path']} | {c['rejected_reach']} | {c['accepted']} | {int(pset.train.sum())}/{int((~pset.train).sum())} | "
-              f"{time.perf_counter() - t0:.1f} | {path} ({path.stat().st_size} B) |", flush=True)
+              f"{c['rejected_path']} | {c['rejected_reach_opposition']} | {c['rejected_knuckle_only']} | "
+              f"{c['rejected_reach_region']} | {c['preshape_adjusted']} | {c['accepted']} | {mix} | "
+              f"{int(pset.train.sum())}/{int((~pset.train).sum())} | {time.perf_counter() - t0:.1f} | "
+              f"{path} ({path.stat().st_size} B) |", flush=True)
     return 0
 
 
