@@ -137,12 +137,13 @@ def test_nan_physics_is_flagged_and_isolated(setup):
 
 
 def _settled_grasp(env):
-    """C MuJoCo: the donut side-on between the fingers, closed at 0.6 torque for 0.6 s."""
+    """C MuJoCo: the donut side-on between the fingers (its axis along the hand's y, so that finger 3 and fingers
+    1/2 close on its two faces), closed at 0.6 torque for 0.6 s."""
     s = env.scenes[0]
     m = s.mj_model
     d = mujoco.MjData(m)
     d.qpos[s.idx.object_qpos:s.idx.object_qpos + 3] = [0.0, 0.0, hand.DEFAULT_HAND.palm_top + 0.06]
-    d.qpos[s.idx.object_qpos + 3:s.idx.object_qpos + 7] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]
+    d.qpos[s.idx.object_qpos + 3:s.idx.object_qpos + 7] = [np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0]
     d.ctrl[:] = np.asarray(CT)
     for _ in range(round(0.6 / m.opt.timestep)):
         mujoco.mj_step(m, d)

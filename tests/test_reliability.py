@@ -99,9 +99,14 @@ def test_outputs_of_a_run(full):
     from mjx_grasp import pregrasps
 
     donut = pregrasps.load("donut")
-    chosen = fixed_ids(donut, 2)            # the two best physics scores of the set
-    np.testing.assert_array_equal(np.sort(donut.score[chosen]), np.sort(donut.score[np.isfinite(donut.score)])[-2:])
-    assert "fixed pre-grasps with the highest stored physics score" in summary["eval_on"]
+    chosen = fixed_ids(donut, 2)
+    if np.isfinite(donut.score).sum() >= 2:     # the two best physics scores of the set
+        np.testing.assert_array_equal(np.sort(donut.score[chosen]),
+                                      np.sort(donut.score[np.isfinite(donut.score)])[-2:])
+        assert "fixed pre-grasps with the highest stored physics score" in summary["eval_on"]
+    else:                                       # an unscored set (regenerated, not yet scored): the first train
+        np.testing.assert_array_equal(chosen, donut.split("train")[:2])
+        assert "the first 2 train pre-grasps" in summary["eval_on"]
 
 
 def test_results_files_have_normal_modes(full):

@@ -54,9 +54,10 @@ def _grasp_setup(name="donut"):
     m = scene.build(obj)
     idx = scene.index(m)
     d = mujoco.MjData(m)
-    # donut axis along the hand's x; the rim's lower edge 1 cm above the palm surface
+    # donut axis along the hand's y, so that finger 3 and fingers 1/2 close on its two faces (its 2 cm tube lies
+    # between them); the rim's lower edge 1 cm above the palm surface
     d.qpos[idx.object_qpos:idx.object_qpos + 3] = [0.0, 0.0, hand.DEFAULT_HAND.palm_top + 0.01 + 0.05]
-    d.qpos[idx.object_qpos + 3:idx.object_qpos + 7] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]
+    d.qpos[idx.object_qpos + 3:idx.object_qpos + 7] = [np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0]
     d.ctrl[:] = [1.0, 1.0, 1.0, 0.0]
     mujoco.mj_forward(m, d)
     return obj, m, idx, d
