@@ -251,16 +251,16 @@ class _VersionError(Exception):
 # ----------------------------------------------------------------------------------------------------------------
 
 
-def generate(obj, n: int = 500, seed: int = 0, cfg=None, verbose: bool = False) -> PregraspSet:
+def generate(obj, n: int = 500, seed: int = 0, cfg=None, regions=None, verbose: bool = False) -> PregraspSet:
     """``n`` valid pre-grasps of ``obj`` (an ObjectModel or a built-in name), deterministic in ``seed``.
 
     `mjx_grasp.gen.pregrasp_generator.generate` (see there); ``cfg``: its ``GeneratorConfig`` (default: the
-    defaults).
+    defaults); ``regions``: `mjx_grasp.gen.regions.Region`s (default: the object's own).
     """
     from mjx_grasp.gen import pregrasp_generator
 
     cfg = pregrasp_generator.GeneratorConfig() if cfg is None else cfg
-    return pregrasp_generator.generate(obj, n=n, seed=seed, cfg=cfg, verbose=verbose)
+    return pregrasp_generator.generate(obj, n=n, seed=seed, cfg=cfg, regions=regions, verbose=verbose)
 
 
 def handmade(obj, n_roll: int = 2, standoff: float = 0.01) -> PregraspSet:
