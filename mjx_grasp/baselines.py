@@ -10,9 +10,9 @@ guarded approach stops, then closing at ``SCORE_ACTION`` for the episode and the
 share of a split's pre-grasps scoring above 0.5. Two definitions (``SCORES``):
 
 - ``"kappler"`` (after Kappler et al. 2015, the default): the object is held still while the fingers close
-  and released once every finger touches it or has stopped (`ReleaseRule`); a trial holds if the object then
-  does not slip (its COM stays within ``drop_radius`` of where it was released, up to the drop test) and the
-  drop test passes;
+  and released once every finger touches it or has stopped (`ReleaseRule`); a trial holds if the drop test
+  then passes (with ``no_slip``, also only if its COM stays within ``drop_radius`` of where it was released,
+  up to the drop test);
 - ``"drop"`` (the score before issue 21): the object is free from the start; a trial holds if the drop test
   passes.
 
@@ -47,7 +47,10 @@ SCORE_THRESHOLD = 0.5
 SCORES: tuple[str, ...] = ("kappler", "drop")
 DEFAULT_SCORE = "kappler"
 # What meta["score"]["definition"] says for each score (bump the version when a definition changes).
-SCORE_DEFINITIONS: dict[str, str] = {"kappler": "kappler-freeze-v1", "drop": "drop-v1"}
+SCORE_DEFINITIONS: dict[str, str] = {"kappler": "kappler-freeze-v2", "drop": "drop-v1"}
+# v1 (never stored in a shipped set) also required no slip; v2 counts the drop test after the held closing, and
+# no slip only with no_slip=True ("+noslip"): in C MuJoCo the slip check mostly counted the object settling
+# 3-7 cm into a grasp that then held (docs/assets.md, "Physics scores and the CT baseline").
 TABLE_PAD = 512
 BATCH_MULTIPLE = 8
 
@@ -366,15 +369,18 @@ def perturbed_pregrasps(obj: objects_lib.ObjectModel, pset: pregrasps_lib.Pregra
 def physics_scores(name: str, pset: pregrasps_lib.PregraspSet | None = None, ids: np.ndarray | None = None,
                    num_trials: int = NUM_TRIALS, preset: str = "paper", batch: int = 4096, seed: int = 0,
                    back_off: bool = True, action: Sequence[float] = SCORE_ACTION, obj=None,
-                   score: str = DEFAULT_SCORE, release: ReleaseRule = ReleaseRule(),
+                   score: str = DEFAULT_SCORE, release: ReleaseRule = ReleaseRule(), no_slip: bool = False,
                    verbose: bool = False, **overrides) -> tuple[np.ndarray, dict]:
     """Physics scores ``[len(ids)]`` (fractions of ``num_trials`` noisy trials held) of pre-grasps ``ids``.
 
-    ``score``: one of ``SCORES`` (module doc); ``release`` is Kappler's rule (``score="kappler"`` only).
+    ``score``: one of ``SCORES`` (module doc); ``release`` is Kappler's rule and ``no_slip`` also requires (a) no
+    slip after the release besides (b) the drop test (``score="kappler"`` only).
     Returns ``(scores, info)``; ``info`` says how they were computed (stored with the scores as ``meta["score"]``).
     """
     if score not in SCORES:
         raise ValueError(f"unknown score {score!r}: expected one of {SCORES}")
+    if no_slip and score != "kappler":
+        raise ValueError("no_slip is a criterion of the kappler score only")
     t0 = time.perf_counter()
     pset = pregrasps_lib.load(name) if pset is None else pset
     obj = objects_lib.load(name) if obj is None else obj
@@ -390,21 +396,21 @@ def physics_scores(name: str, pset: pregrasps_lib.PregraspSet | None = None, ids
     held_b = out["success"]
     per = lambda x: np.asarray(x, np.float64).reshape(len(ids), num_trials).mean(axis=1)
     info = {
-        "score": score, "definition": SCORE_DEFINITIONS[score],
+        "score": score, "definition": SCORE_DEFINITIONS[score] + ("+noslip" if kappler and no_slip else ""),
         "num_trials": num_trials, "preset": preset, "overrides": {k: repr(v) for k, v in overrides.items()},
         "episode_steps": cfg.episode_steps, "drop_duration": cfg.drop_duration, "drop_radius": cfg.drop_radius,
         "drop_force": cfg.drop_force, "action": list(action), "seed": seed, "back_off": back_off,
         "noise_pos_radius": cfg.noise_pos_radius, "noise_max_angle": cfg.noise_max_angle,
         "impl": cfg.impl,
-        "success": ("held still until the fingers were done, then no slip and the drop test passed "
-                    "(mjx_grasp.baselines module doc)" if kappler
+        "success": (f"held still until the fingers were done, then {'no slip and ' if no_slip else ''}the drop "
+                    "test passed (mjx_grasp.baselines module doc)" if kappler
                     else "drop test passed after closing (mjx_grasp.baselines module doc)"),
         "backed_off_fraction": float(np.mean(shift > 0)), "unstable_fraction": float(np.mean(out["unstable"])),
         "n_scored": int(len(ids)),
     }
     if kappler:
         held_a = (out["slip"] <= cfg.drop_radius) & ~out["unstable"]
-        held = held_a & held_b
+        held = held_a & held_b if no_slip else held_b
         release_s = out["release_step"] * cfg.ctrl_dt
         info.update(
             release=release.as_dict(), release_cap_s=rule_cap_s(release, cfg),
@@ -413,7 +419,7 @@ def physics_scores(name: str, pset: pregrasps_lib.PregraspSet | None = None, ids
             max_hold_drift=float(np.max(out["hold_drift"])),
             slip_fraction=float(np.mean(~held_a)),
             # Per scored pre-grasp (in the order of scored_ids): the share of trials passing (a) no slip and
-            # (b) the drop test; the score is the share passing both.
+            # (b) the drop test; the score is the share passing (b), or both with no_slip.
             held_a=[round(float(x), 4) for x in per(held_a)], held_b=[round(float(x), 4) for x in per(held_b)])
     else:
         held = held_b

@@ -59,6 +59,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "it, the stored scores are reported, and naming a score checks that they are of it)")
     ap.add_argument("--release-cap", type=float, default=ReleaseRule().cap,
                     help="kappler score: latest release of the held object, s (default %(default)s)")
+    ap.add_argument("--no-slip", action="store_true",
+                    help="kappler score: also require no slip after the release (not only the drop test)")
     ap.add_argument("--score-split", default="all", choices=["train", "test", "all"],
                     help="pre-grasps to score with --compute-scores (default all; the table needs only --split)")
     ap.add_argument("--no-guarded-approach", action="store_true",
@@ -83,6 +85,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.release_cap <= 0:
         ap.error(f"--release-cap must be > 0 s, got {args.release_cap}")
     score = args.score or DEFAULT_SCORE
+    if args.no_slip and (score != "kappler" or not args.compute_scores):
+        ap.error("--no-slip is a criterion of the kappler score being computed: use it with --compute-scores "
+                 "and --score kappler")
     for name in names:   # every set is readable (and of the named score) before any work starts
         try:
             stored = pregrasps_lib.load(name, args.pregrasp_dir)
@@ -111,7 +116,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 ids = np.union1d(ids, first(pset.split(args.split), args.max_pregrasps))
             pset = score_and_store(name, ids, args.pregrasp_dir, num_trials=args.num_trials, preset=args.preset,
                                    batch=args.batch, seed=args.seed, back_off=not args.no_guarded_approach,
-                                   score=score, release=ReleaseRule(cap=args.release_cap), verbose=True,
+                                   score=score, release=ReleaseRule(cap=args.release_cap), no_slip=args.no_slip,
+                                   verbose=True,
                                    **overrides)
         rep_ids = first(pset.split(args.split), args.max_pregrasps)
         pk, pn, missing = p_above(pset, rep_ids)

@@ -142,12 +142,13 @@ def test_physics_score_hold_and_miss(scores):
     assert s[0] >= 0.5, f"the side grasp should hold under pose noise, score {s[0]}"
     assert s[1] == 0.0, f"a palm 0.4 m away cannot hold, score {s[1]}"
     assert info["num_trials"] == 4 and info["episode_steps"] == 20
-    assert (info["score"], info["definition"]) == ("kappler", "kappler-freeze-v1")
+    assert (info["score"], info["definition"]) == ("kappler", "kappler-freeze-v2")
     assert info["release"]["cap"] == 0.15 and info["release_cap_s"] == pytest.approx(0.15)
     assert info["capped_fraction"] >= 0.5            # every trial of the far pre-grasp
     assert info["max_hold_drift"] < 1e-5
     assert info["held_b"][1] == 0.0 and len(info["held_a"]) == 2
-    assert min(info["held_a"][0], info["held_b"][0]) >= s[0]      # the score needs both (a) and (b)
+    np.testing.assert_allclose(s, info["held_b"], atol=1e-4)       # the default score is (b), the drop test
+    assert "no slip" not in info["success"]
 
 
 @pytest.mark.slow
@@ -270,8 +271,13 @@ def test_score_kind_of_stored_sets():
     with pytest.raises(SystemExit) as e:
         baselines_cli.main(["--objects", "donut", "--score", other, "--skip-ct", "--jax-cache", ""])
     assert e.value.code == 2
+    with pytest.raises(SystemExit) as e:        # --no-slip only where a kappler score is being computed
+        baselines_cli.main(["--objects", "donut", "--no-slip", "--skip-ct", "--jax-cache", ""])
+    assert e.value.code == 2
     with pytest.raises(ValueError, match="unknown score"):
         B.physics_scores("donut", g, score="grasp")
+    with pytest.raises(ValueError, match="kappler score only"):
+        B.physics_scores("donut", g, score="drop", no_slip=True)
 
 
 def test_release_rule():
