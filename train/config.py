@@ -121,14 +121,16 @@ class ExperimentConfig:
     quick: bool = False
     out: str = str(REPO / "results")
     preset: str = "paper"
-    iterations: int = 100
+    iterations: int = 200                      # the budget a training (it stops earlier on a plateau)
+    plateau_window: int = 10                   # W: stop when train success rose < plateau_delta over W (0: off)
+    plateau_delta: float = 0.01                # success fraction (0.01 = 1 point)
     num_envs: int = 4096
     pregrasps: int = 100
     envs_per_pregrasp: int = 32
     table1_split: str = "test"
     columns: tuple[str, ...] | None = None     # learned columns to run (None: all)
     separate_columns: bool = False             # train -C and C as separate programs
-    seeds: int = 1
+    seeds: int = 3                             # independent trainings a learned cell (runs of one program)
     seed: int = 0
     trpo_preset: str = "baselines"
     max_kl: float | None = None
@@ -136,12 +138,14 @@ class ExperimentConfig:
     ct_max_train: int | None = None            # CT grid on the first K train pre-grasps (None: all)
     max_test: int | None = None                # Tables II/III: first K test pre-grasps only (None: all)
     ct_batch: int = 4096
-    skip_ct: bool = False
+    skip_ct: bool = False                      # both CT columns "not run"
+    ct_tuned: bool = True                      # the "CT (tuned)" column (a grid search an object)
     checkpoint_every: int = 10
     train_time_limit: float | None = None      # wall-clock s a training
     iterations_per_call: int = 1
     resume: bool = True
     fast_compile: bool = False                 # XLA's jax_disable_most_optimizations
+    from_checkpoints: str | None = None        # regenerate from this folder's trainings: nothing trains
 
     def trpo_config(self):
         from train import trpo
@@ -165,6 +169,6 @@ EXPERIMENT_FIELDS = tuple(f.name for f in dataclasses.fields(ExperimentConfig))
 FULL = ExperimentConfig()
 # The same code path at CPU size (tests, smoke runs; docs/training.md, "Quick experiments").
 QUICK = FULL.replace(quick=True, out=str(REPO / "results" / "quick"), preset="tiny", objects=("donut",),
-                     iterations=2, num_envs=8, pregrasps=2, envs_per_pregrasp=4, ct_max_train=4, max_test=16,
-                     fast_compile=True)
+                     iterations=2, plateau_window=1, num_envs=8, pregrasps=2, envs_per_pregrasp=4, seeds=1,
+                     ct_max_train=4, max_test=16, fast_compile=True)
 EXPERIMENT_PRESETS = {"full": FULL, "quick": QUICK}

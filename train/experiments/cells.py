@@ -1,5 +1,6 @@
-"""A table cell (success k of n, over seeds) with its 95 % Wilson interval, and the verdicts on the paper's claims
-(a claim is resolved only when two cells' intervals are disjoint)."""
+"""A table cell (per-pre-grasp outcomes of every seed, success %, its 95 % interval over seeds and pre-grasps) and
+the verdicts on the paper's claims, each decided by a paired test on the same pre-grasps (train.experiments.stats;
+docs/training.md, "Experiments")."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from train.experiments.paper import LEARNED
+from train.experiments import stats
+from train.experiments.paper import GAIN_CLAIM, LEARNED
 
 
 def wilson(k: int, n: int) -> tuple[float, float]:
@@ -20,7 +22,11 @@ def wilson(k: int, n: int) -> tuple[float, float]:
 
 @dataclasses.dataclass
 class Cell:
-    """One table entry: ours (k of n over all seeds, mean over seeds), its interval, and the paper's number."""
+    """One table entry: ours (k of n over all seeds, mean over seeds), its interval, and the paper's number.
+
+    outcomes: [S, P] success of seed s from pre-grasp p (the row's ``pregrasp_ids``), where known; shared_seeds:
+    seed s is one policy over every pre-grasp (Tables II/III) rather than each pre-grasp's own (Table I).
+    """
 
     column: str
     k: int = 0
@@ -30,6 +36,8 @@ class Cell:
     note: str = ""
     detail: dict[str, Any] = dataclasses.field(default_factory=dict)
     skipped: bool = False           # left out: a learned column by --columns, CT by --skip-ct
+    outcomes: np.ndarray | None = None
+    shared_seeds: bool = True
 
     @property
     def available(self) -> bool:
@@ -47,12 +55,21 @@ class Cell:
         return 100.0 * float(np.mean([k / n for k, n in self.per_seed if n]))
 
     @property
+    def interval(self) -> str:
+        """Which 95 % interval `ci` is: 'wilson' (one seed: a binomial proportion over pre-grasps) or
+        'bootstrap' (several: over seeds and pre-grasps, widened to hold the pooled Wilson interval)."""
+        return "bootstrap" if self.seeds > 1 and self.outcomes is not None else "wilson"
+
+    @property
     def ci(self) -> tuple[float, float]:
-        """95 % Wilson interval (%) pooled over all seed x pre-grasp trials."""
+        """95 % interval (%), see `interval`."""
         if not self.available:
             return float("nan"), float("nan")
-        lo, hi = wilson(self.k, self.n)
-        return 100.0 * lo, 100.0 * hi
+        lo, hi = (100.0 * x for x in wilson(self.k, self.n))
+        if self.interval == "bootstrap":
+            blo, bhi = stats.bootstrap_mean(self.outcomes, self.shared_seeds)
+            lo, hi = min(lo, blo), max(hi, bhi)
+        return lo, hi
 
     def text(self) -> str:
         if self.skipped:
@@ -65,9 +82,33 @@ class Cell:
 
     def as_dict(self) -> dict:
         lo, hi = self.ci
-        return {"column": self.column, "pct": _num(self.pct), "ci95_low": _num(lo), "ci95_high": _num(hi),
-                "k": self.k, "n": self.n, "seeds": self.seeds, "per_seed": [list(x) for x in self.per_seed],
-                "paper_pct": self.paper, "note": self.note, "skipped": self.skipped, **self.detail}
+        out = {"column": self.column, "pct": _num(self.pct), "ci95_low": _num(lo), "ci95_high": _num(hi),
+               "interval": self.interval, "k": self.k, "n": self.n, "seeds": self.seeds,
+               "per_seed": [list(x) for x in self.per_seed], "paper_pct": self.paper, "note": self.note,
+               "skipped": self.skipped, **self.detail}
+        if self.outcomes is not None:   # one string a seed, one character a pre-grasp of the row's pregrasp_ids
+            out["outcomes"] = ["".join("1" if x else "0" for x in row) for row in self.outcomes]
+            out["shared_seeds"] = self.shared_seeds
+        return out
+
+
+_BASE_KEYS = {"column", "pct", "ci95_low", "ci95_high", "interval", "k", "n", "seeds", "per_seed", "paper_pct",
+              "note", "skipped", "outcomes", "shared_seeds"}
+
+
+def cell_from_dict(d: dict, pregrasp_ids: Sequence[int] | None = None) -> Cell:
+    """A cell of a ``table<N>.json``. Outcomes come from its "outcomes" or, in tables written before them, from
+    its held ids ("held_ids_per_seed", CT's "held_ids") and the row's ``pregrasp_ids``."""
+    outcomes = None
+    if d.get("outcomes"):
+        outcomes = np.array([[c == "1" for c in row] for row in d["outcomes"]], bool)
+    elif pregrasp_ids is not None and ("held_ids_per_seed" in d or "held_ids" in d):
+        held = d.get("held_ids_per_seed") or [d["held_ids"]]
+        outcomes = np.array([np.isin(pregrasp_ids, h) for h in held], bool)
+    return Cell(d["column"], k=int(d["k"]), n=int(d["n"]), per_seed=[tuple(x) for x in d["per_seed"]],
+                paper=d.get("paper_pct"), note=d.get("note", ""), skipped=bool(d.get("skipped", False)),
+                outcomes=outcomes, shared_seeds=bool(d.get("shared_seeds", True)),
+                detail={k: v for k, v in d.items() if k not in _BASE_KEYS})
 
 
 def _num(x: float) -> float | None:
@@ -75,12 +116,14 @@ def _num(x: float) -> float | None:
 
 
 def learned_cell(column: str, per_seed_success: Sequence[np.ndarray], ids: np.ndarray, paper: float | None,
-                 **detail) -> Cell:
+                 shared_seeds: bool = True, **detail) -> Cell:
     """A learned column from per-seed boolean success arrays over the same pre-grasps ``ids``."""
-    per_seed = [(int(np.sum(s)), int(len(s))) for s in per_seed_success]
-    held = [[int(i) for i in np.asarray(ids)[np.asarray(s, bool)]] for s in per_seed_success]
+    outcomes = np.array([np.asarray(s, bool) for s in per_seed_success], bool)
+    per_seed = [(int(np.sum(s)), int(len(s))) for s in outcomes]
+    held = [[int(i) for i in np.asarray(ids)[s]] for s in outcomes]
     return Cell(column, k=sum(k for k, _ in per_seed), n=sum(n for _, n in per_seed), per_seed=per_seed,
-                paper=paper, detail={"held_ids_per_seed": held, **detail})
+                paper=paper, outcomes=outcomes, shared_seeds=shared_seeds,
+                detail={"held_ids_per_seed": held, **detail})
 
 
 def p_cell(pset, ids: np.ndarray, paper: float | None) -> Cell:
@@ -96,20 +139,81 @@ def p_cell(pset, ids: np.ndarray, paper: float | None) -> Cell:
                 detail={"missing_scores": missing})
 
 
-def compare(a: Cell, b: Cell) -> str:
-    """Is a > b? 'holds (resolved)', 'reversed (resolved)', 'not resolved' (intervals overlap) or 'n/a'."""
-    if not (a.available and b.available):
-        return "n/a"
-    (alo, ahi), (blo, bhi) = a.ci, b.ci
-    if alo > bhi:
+def _verdict(lo: float, hi: float, p: float | None = None) -> str:
+    """Resolved only when the 95 % interval of the difference excludes 0 and, where there is one, the exact
+    test agrees (p < 0.05)."""
+    significant = p is None or p < stats.ALPHA
+    if significant and lo > 0:
         return "holds (resolved)"
-    if ahi < blo:
+    if significant and hi < 0:
         return "reversed (resolved)"
     return "not resolved"
 
 
+def compare(a: Cell, b: Cell) -> dict:
+    """Is a > b on the same pre-grasps? {"verdict", "diff", "ci95", "mcnemar"}: the verdict is 'holds
+    (resolved)', 'reversed (resolved)', 'not resolved' (`_verdict`) or 'n/a' (a cell missing, or no per-pre-grasp
+    outcomes to pair)."""
+    if not (a.available and b.available) or a.outcomes is None or b.outcomes is None:
+        return {"verdict": "n/a"}
+    try:
+        test = stats.mcnemar(a.outcomes, b.outcomes)
+    except ValueError as e:
+        return {"verdict": "n/a", "why": str(e)}
+    diff, lo, hi = stats.bootstrap_difference(a.outcomes, b.outcomes, a.shared_seeds and b.shared_seeds)
+    return {"verdict": _verdict(lo, hi, test.p), "diff": round(diff, 3), "ci95": [round(lo, 3), round(hi, 3)],
+            "mcnemar": dataclasses.asdict(test)}
+
+
+def _pair_text(name: str, x: str, y: str, cx: Cell, cy: Cell, c: dict) -> str:
+    if c["verdict"] == "n/a":
+        return f"{name}: {x} {cx.text()} vs {y} {cy.text()}: n/a" + (f" ({c['why']})" if "why" in c else "")
+    m = c["mcnemar"]
+    return (f"{name}: {x} - {y} = {c['diff']:+.1f} points [{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}] "
+            f"({x} {cx.pct:.1f}, {y} {cy.pct:.1f}); McNemar p = {m['p']:.3g} ({m['a_only']} vs {m['b_only']} "
+            f"discordant of {m['pairs']} pairs): {c['verdict']}")
+
+
+def gain_claim(rows: dict) -> dict | None:
+    """Table III: is the drill's gain of `GAIN_CLAIM` (x - y on its own pre-grasps) larger than every other
+    object's? One comparison an other object, decided by the 95 % interval of the gap (no exact test: the
+    objects' pre-grasps differ); None without the drill."""
+    target, x, y = GAIN_CLAIM
+    if target not in rows:
+        return None
+
+    def usable(name: str) -> bool:
+        cells = rows[name]["cells"]
+        return all(cells[c].available and cells[c].outcomes is not None for c in (x, y))
+
+    lines, counts = [], {"holds (resolved)": 0, "reversed (resolved)": 0, "not resolved": 0, "n/a": 0}
+    for name in rows:
+        if name == target:
+            continue
+        if not (usable(target) and usable(name)):
+            counts["n/a"] += 1
+            lines.append({"object": name, "verdict": "n/a", "text": f"{target} vs {name}: n/a"})
+            continue
+        ct, co = rows[target]["cells"], rows[name]["cells"]
+        shared = all(c.shared_seeds for c in (ct[x], ct[y], co[x], co[y]))
+        gap, lo, hi = stats.bootstrap_gap((ct[x].outcomes, ct[y].outcomes), (co[x].outcomes, co[y].outcomes), shared)
+        v = _verdict(lo, hi)
+        counts[v] += 1
+        gt, go = ct[x].pct - ct[y].pct, co[x].pct - co[y].pct
+        lines.append({"object": name, "verdict": v, "diff": round(gap, 3), "ci95": [round(lo, 3), round(hi, 3)],
+                      "text": f"{target} gain {gt:+.1f} - {name} gain {go:+.1f} = {gap:+.1f} points "
+                              f"[{lo:+.1f}, {hi:+.1f}]: {v}"})
+    return {"summary": _summary(counts, len(lines)), "counts": counts, "pairs": lines}
+
+
+def _summary(counts: dict, n: int) -> str:
+    return (f"holds in {counts['holds (resolved)']}/{n}, reversed in {counts['reversed (resolved)']}/{n}, "
+            f"not resolved in {counts['not resolved']}/{n}" + (f", n/a in {counts['n/a']}/{n}" if counts["n/a"] else ""))
+
+
 def verdicts(table: int, rows: dict) -> dict:
-    """Each of the paper's claims, checked pairwise per object with our intervals (module doc)."""
+    """Each of the paper's claims, per object on the same test pre-grasps (`compare`); Table III adds the drill's
+    largest gain (`gain_claim`)."""
     claims: dict[str, list[tuple[str, str, str]]] = {"learned > CT": [], "contacts >= no contacts": []}
     if table == 3:
         claims["noise-trained >= noise-free-trained (tested under noise)"] = []
@@ -127,14 +231,13 @@ def verdicts(table: int, rows: dict) -> dict:
         lines, counts = [], {"holds (resolved)": 0, "reversed (resolved)": 0, "not resolved": 0, "n/a": 0}
         for name, x, y in pairs:
             cx, cy = rows[name]["cells"][x], rows[name]["cells"][y]
-            v = compare(cx, cy)
-            counts[v] += 1
-            order = ("vs" if v == "n/a" else ">" if cx.pct > cy.pct else "=" if cx.pct == cy.pct else "<")
-            lines.append({"object": name, "a": x, "b": y, "verdict": v,
-                          "text": f"{name}: {x} {cx.text()} {order} {y} {cy.text()}: {v}"})
-        n = len(pairs)
-        summary = (f"holds in {counts['holds (resolved)']}/{n}, reversed in {counts['reversed (resolved)']}/{n}, "
-                   f"not resolved in {counts['not resolved']}/{n}"
-                   + (f", n/a in {counts['n/a']}/{n}" if counts["n/a"] else ""))
-        out[claim] = {"summary": summary, "counts": counts, "pairs": lines}
+            c = compare(cx, cy)
+            counts[c["verdict"]] += 1
+            lines.append({"object": name, "a": x, "b": y, **c, "text": _pair_text(name, x, y, cx, cy, c)})
+        out[claim] = {"summary": _summary(counts, len(pairs)), "counts": counts, "pairs": lines}
+    if table == 3:
+        gain = gain_claim(rows)
+        if gain is not None:
+            target, x, y = GAIN_CLAIM
+            out[f"largest gain of {x} over {y} on the {target}"] = gain
     return out

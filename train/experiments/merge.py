@@ -9,22 +9,21 @@ from typing import Sequence
 
 import numpy as np
 
-from train.experiments.cells import Cell, p_cell, verdicts
-from train.experiments.paper import LEARNED, TITLES
+from train.experiments.cells import Cell, cell_from_dict, p_cell, verdicts
+from train.experiments.paper import LEARNED, TITLES, columns
 from train.experiments.report import write_table
 
 
 # Settings that must agree for cells of several runs to share one table (objects and columns may differ).
 _MERGE_KEYS = ("preset", "iterations", "num_envs", "pregrasps", "envs_per_pregrasp", "table1_split", "seeds",
                "seed", "trpo_preset", "max_kl", "ct_max_train", "max_test", "train_time_limit", "episode_steps",
-               "drop_duration_s")
+               "drop_duration_s", "plateau_window", "plateau_delta")
 
 
-def _cell_from_dict(d: dict) -> Cell:
-    base = {"column", "pct", "ci95_low", "ci95_high", "k", "n", "seeds", "per_seed", "paper_pct", "note", "skipped"}
-    return Cell(d["column"], k=int(d["k"]), n=int(d["n"]), per_seed=[tuple(x) for x in d["per_seed"]],
-                paper=d.get("paper_pct"), note=d.get("note", ""), skipped=bool(d.get("skipped", False)),
-                detail={k: v for k, v in d.items() if k not in base})
+def _cells(table: int, row: dict) -> dict[str, Cell]:
+    """A row's cells, with a column the run's table did not have yet (e.g. "CT (tuned)") as 'not run'."""
+    cells = {c: cell_from_dict(d, row["pregrasp_ids"]) for c, d in row["cells"].items()}
+    return {c: cells.get(c) or Cell(c, note="not in this run's table", skipped=True) for c in columns(table)}
 
 
 def merge(table: int, sources: Sequence[str | os.PathLike], out: str | os.PathLike, rescore: bool = True) -> dict:
@@ -53,7 +52,7 @@ def merge(table: int, sources: Sequence[str | os.PathLike], out: str | os.PathLi
                 raise ValueError(f"{path}: {key} = {res['settings'].get(key)!r}, but {ref_path} has "
                                  f"{ref['settings'].get(key)!r}: not one table")
         for name, row in res["rows"].items():
-            cells = {c: _cell_from_dict(d) for c, d in row["cells"].items()}
+            cells = _cells(table, row)
             if name not in rows:
                 rows[name] = {"pregrasp_ids": row["pregrasp_ids"], "cells": cells}
                 continue

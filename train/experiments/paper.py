@@ -19,11 +19,21 @@ TITLES = {
     2: "Table II: single object, multiple pre-grasps (one policy per object, tested on the test split)",
     3: "Table III: multiple pre-grasps, pose noise at test time (policies trained without -N / with N noise)",
 }
-BASELINE_COLUMNS = ("P>0.5", "CT")
+# CT is the paper's (one action for every object, train.experiments.ct.PAPER_CT_ACTION); "CT (tuned)" is ours: the
+# best of a grid per object, chosen on its train split. The paper has no number for it.
+BASELINE_COLUMNS = ("P>0.5", "CT", "CT (tuned)")
+# The paper's "highest changes in performance ... for the drill" (its Table III discussion): (object, x, y), the
+# gain being x - y.
+GAIN_CLAIM = ("drill", "C N", "-C N")
 
 
 def columns(table: int) -> tuple[str, ...]:
     return BASELINE_COLUMNS + tuple(LEARNED[table])
+
+
+def paper_value(table: int, name: str, column: str) -> float | None:
+    """The paper's success % of a cell (None: a column of ours only)."""
+    return PAPER[table][name].get(column)
 
 
 def partner(table: int, column: str) -> str:
