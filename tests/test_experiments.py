@@ -429,6 +429,7 @@ def test_every_table_and_column_on_a_faked_learner(tmp_path, fake_learner):
     for col, block in (("-C", 0), ("C", 1)):
         want = [_ok(ids, block * p * s + np.arange(p) * s + j, False) for j in range(s)]
         assert cells[col].outcomes.tolist() == np.array(want).tolist() and not cells[col].shared_seeds
+        assert cells[col].detail["replica_agreement"] == 1.0
     # Tables II / III: seed j of -C is run j, of C run S + j; III tests the same policies under noise.
     test = runner.test_ids("donut")
     t2, t3 = res[2]["rows"]["donut"]["cells"], res[3]["rows"]["donut"]["cells"]
@@ -453,6 +454,19 @@ def test_every_table_and_column_on_a_faked_learner(tmp_path, fake_learner):
         for claim in res[t]["verdicts"].values():
             assert all("verdict" in pair for pair in claim["pairs"])
     assert all("McNemar p" in pair["text"] for pair in res[2]["verdicts"]["learned > CT"]["pairs"])
+    # Regenerated from the checkpoints (through the command line's settings reader): the same tables.
+    jobs = ex_cli.regenerated(ex_cli.parser().parse_args(["--table", "1", "2", "3", "--from-checkpoints",
+                                                          str(tmp_path)]), ex_cli.parser())
+    ((config, tables),) = jobs
+    assert tables == [1, 2, 3] and config.from_checkpoints == str(tmp_path) and config.seeds == s
+    before = len(fake_learner["segments"])
+    regen = ex.Runner(config)
+    for t in tables:
+        again = regen.table(t)
+        assert _without_timings(json.loads((tmp_path / "from-checkpoints" / f"table{t}.json").read_text())["rows"]) \
+            == _without_timings(json.loads((tmp_path / f"table{t}.json").read_text())["rows"])
+        assert again["verdicts"] == res[t]["verdicts"]
+    assert all(start == end == 6 for _, start, end in fake_learner["segments"][before:])   # restored, not trained
     # A resumed runner finds every training stopped at its plateau: nothing more trains.
     before = len(fake_learner["segments"])
     _, res2 = _fake_run(tmp_path)
@@ -471,10 +485,13 @@ def test_every_table_and_column_on_a_faked_learner(tmp_path, fake_learner):
 # ------------------------------------------------------------------------------------------- end to end
 
 
-# The compiled paths, in as few programs as cover them (each costs about 30-40 s to build on this CPU): Tables I
-# and II train -C and C paired (one program each, two seeds), Table III tests Table II's policies under noise
-# (its "-C -N" and "C -N"; the noise-trained columns run on the faked learner above), one CT rollout runs both CT
-# columns. Then the same process regenerates the tables from the checkpoints (--from-checkpoints).
+# Three compiled programs (each costs about 60 CPU-s to build on this CPU): Table II trains -C and C paired (two
+# seeds) and tests them, Table III tests the same policies under noise (its "-C -N" and "C -N"). Then the same
+# process regenerates both tables from the checkpoints (--from-checkpoints), compiling nothing more. Table I, the
+# noise-trained and unpaired columns, the CT columns and the plateau stop run on the faked learner above; the
+# programs they would add are compiled elsewhere (the CT rollout: test_baselines.py, test_ct_runs; K-run training
+# and evaluation: test_trpo.py; an env on fixed pre-grasps, as Table I trains on: this file's test envs).
+TABLES = (2, 3)
 COLUMNS = ("-C", "C", "-C -N", "C -N")
 SEEDS = 2
 ITERATIONS = 3   # with --plateau-window 1: at least two segments a training (a resume from its checkpoint)
@@ -483,10 +500,10 @@ ITERATIONS = 3   # with --plateau-window 1: at least two segments a training (a 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("experiments")
-    args = ["--table", "1", "2", "3", "--quick", "--out", str(out), "--columns",
-            *(c.replace("-C", "noC") for c in COLUMNS), "--train-time-limit", "100000", "--seeds", str(SEEDS),
-            "--iterations", str(ITERATIONS)]
-    regen = ["--table", "1", "2", "3", "--from-checkpoints", str(out), "--out", str(out / "regenerated")]
+    tables = [str(t) for t in TABLES]
+    args = ["--table", *tables, "--quick", "--out", str(out), "--columns", *(c.replace("-C", "noC") for c in COLUMNS),
+            "--train-time-limit", "100000", "--seeds", str(SEEDS), "--iterations", str(ITERATIONS), "--skip-ct"]
+    regen = ["--table", *tables, "--from-checkpoints", str(out), "--out", str(out / "regenerated")]
     code = ("import sys; from train.experiments.cli import main; "
             f"main({args!r}); print('=== regenerating ===', flush=True); main({regen!r})")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=1800)
@@ -496,7 +513,7 @@ def quick_run(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("table", [1, 2, 3])
+@pytest.mark.parametrize("table", TABLES)
 def test_quick_table_end_to_end(quick_run, table):
     out, stdout, _ = quick_run
     for ext in ("md", "csv", "json", "png"):
@@ -507,11 +524,11 @@ def test_quick_table_end_to_end(quick_run, table):
     assert list(data["rows"]) == ["donut"]
     cells = data["rows"]["donut"]["cells"]
     assert list(cells) == list(ex.columns(table))
-    n_ids = ex.QUICK.pregrasps if table == 1 else ex.QUICK.max_test
+    n_ids = ex.QUICK.max_test
     assert len(data["rows"]["donut"]["pregrasp_ids"]) == n_ids
     for col, c in cells.items():
         assert c["paper_pct"] == ex.paper_value(table, "donut", col)
-        if col not in ex.BASELINE_COLUMNS and col not in COLUMNS:
+        if col in ("CT", "CT (tuned)") or (col not in ex.BASELINE_COLUMNS and col not in COLUMNS):
             assert c["skipped"] and c["n"] == 0 and "not run" in c["note"]
             continue
         if c["n"] == 0:  # P>0.5 before the physics scores are computed
@@ -520,10 +537,6 @@ def test_quick_table_end_to_end(quick_run, table):
         seeds = 1 if col in ex.BASELINE_COLUMNS else SEEDS
         assert c["n"] == n_ids * seeds and 0 <= c["k"] <= c["n"] and c["seeds"] == seeds
         assert 0.0 <= c["ci95_low"] <= c["pct"] <= c["ci95_high"] <= 100.0
-        if col in ("CT", "CT (tuned)"):
-            assert len(c["outcomes"]) == 1 and len(c["outcomes"][0]) == n_ids
-        if col == "CT":
-            assert c["ct"]["action"] == list(ex.PAPER_CT_ACTION)
         if col not in ex.BASELINE_COLUMNS:
             assert c["interval"] == "bootstrap" and len(c["outcomes"]) == SEEDS
             tr = c["training"]
@@ -539,21 +552,19 @@ def test_quick_table_end_to_end(quick_run, table):
                 assert 0 <= p["mcnemar"]["p"] <= 1 and p["ci95"][0] <= p["diff"] <= p["ci95"][1]
     contacts_pairs = verdicts["contacts >= no contacts"]["pairs"]
     assert [p["verdict"] != "n/a" for p in contacts_pairs] == ([True, False] if table == 3 else [True])
+    assert all(p["verdict"] == "n/a" for p in verdicts["learned > CT"]["pairs"])      # --skip-ct
     tr = cells["C"]["training"] if table != 3 else cells["C -N"]["training"]
     assert cells["-C" if table != 3 else "-C -N"]["training"]["run_dir"] == tr["run_dir"]
     assert "-pair-" in Path(tr["run_dir"]).name
-    runs = 2 * SEEDS * (ex.QUICK.pregrasps if table == 1 else 1)
+    runs = 2 * SEEDS
     assert tr["num_runs"] == runs
     args = json.loads((Path(tr["run_dir"]) / "args.json").read_text())
     assert args["paired"] == ["-C"] * (runs // 2) + ["C"] * (runs // 2) and args["contacts"]
-    assert list(tr["train_success"]) == (["-C", "C"] if table != 3 else ["-C -N", "C -N"])
+    assert list(tr["train_success"]) == ["-C", "C"]                  # Table III's: Table II's training
     assert all(len(v) == tr["iterations_done"] and all(0 <= x <= 1 for x in v) for v in tr["train_success"].values())
     md = (out / f"table{table}.md").read_text()
     assert "trained as runs of one program" in md and "| donut |" in md and "McNemar p" in md
     assert "**preset `tiny`: T = 8 steps" in md
-    if table == 1:
-        assert cells["C"]["replica_agreement"] == 1.0 and cells["C"]["shared_seeds"] is False
-        assert tr["num_envs"] == runs * ex.QUICK.envs_per_pregrasp
     if table == 3:  # the -N policies are Table II's, trained once, tested under noise
         t2 = json.loads((out / "table2.json").read_text())["rows"]["donut"]["cells"]
         assert cells["C -N"]["training"]["run_dir"] == t2["C"]["training"]["run_dir"]
@@ -579,7 +590,7 @@ def _without_timings(x):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("table", [1, 2, 3])
+@pytest.mark.parametrize("table", TABLES)
 def test_table_regenerated_from_checkpoints_equals_the_one_written_by_training(quick_run, table):
     out, _, stdout = quick_run
     regen = out / "regenerated"
