@@ -35,7 +35,7 @@ if str(_ROOT) not in sys.path:
 
 from brax.envs.wrappers import training as brax_wrappers  # noqa: E402
 
-from mjx_grasp import brax_env, env as env_lib  # noqa: E402
+from mjx_grasp import acting, brax_env, env as env_lib  # noqa: E402
 
 VARIANTS = ("native", "adapter-vmap", "adapter-brax")
 
@@ -46,31 +46,30 @@ def device_description() -> str:
 
 
 def _stepper(variant: str, name: str, batch: int, preset: str, overrides: dict):
-    """(reset(key) -> state, step(state, action [B, 4]) -> state, episode length) of one variant."""
+    """(reset(key) -> state, the batched env (its ``step(state, action [B, 4])``), episode length) of a variant."""
     if variant == "native":
         env = env_lib.make_env((name,), preset=preset, num_envs=batch, **overrides)
-        return env.reset, env.step, env.episode_length
+        return env.reset, env, env.episode_length
     adapter = brax_env.make_brax_env(name, preset=preset, **overrides)
     if variant == "adapter-vmap":
-        return (lambda key: jax.vmap(adapter.reset)(jax.random.split(key, batch)), jax.vmap(adapter.step),
-                adapter.episode_length)
+        return (lambda key: jax.vmap(adapter.reset)(jax.random.split(key, batch)),
+                brax_wrappers.VmapWrapper(adapter), adapter.episode_length)
     wrapped = brax_wrappers.wrap(adapter, episode_length=adapter.episode_length)
-    return lambda key: wrapped.reset(jax.random.split(key, batch)), wrapped.step, adapter.episode_length
+    return lambda key: wrapped.reset(jax.random.split(key, batch)), wrapped, adapter.episode_length
 
 
 def bench(variant: str, name: str, batch: int, mode: str, steps: int, repeats: int, preset: str,
           overrides: dict) -> dict:
     if mode == "steady":
         overrides = {**overrides, "episode_steps": 10**9}
-    reset, step, T = _stepper(variant, name, batch, preset, overrides)
+    reset, env, T = _stepper(variant, name, batch, preset, overrides)
     n = steps if mode == "steady" else T
 
     def run(state, key):
-        def body(s, k):
-            a = jax.random.uniform(k, (batch, 4), minval=-1.0, maxval=1.0)
-            s = step(s, a)
-            return s, (s.reward.mean(), s.metrics["success"].sum())
-        return jax.lax.scan(body, state, jax.random.split(key, n))
+        keys = jax.random.split(key, n)
+        act = lambda s, t: (jax.random.uniform(keys[t], (batch, 4), minval=-1.0, maxval=1.0), ())
+        u = acting.generate_unroll(env, state, act, n, record=False)
+        return u.final, (u.sums["return"], u.sums["success"].sum())   # held: scene-steps with success 1
 
     state = jax.jit(reset)(jax.random.PRNGKey(0))
     jax.block_until_ready(state)

@@ -22,8 +22,8 @@ import numpy as np
 
 from throughput import device_description  # benchmarks/ is on sys.path (script dir or tests)
 
-from mjx_grasp import env as env_lib, pregrasps as pregrasps_lib
-
+from mjx_grasp import acting, env as env_lib, pregrasps as pregrasps_lib
+from mjx_grasp.scene import SceneConfig
 
 
 def episode(name: str, preset: str, max_pairs: int, ids: np.ndarray, action: tuple, jitter: float = 0.0) -> dict:
@@ -32,18 +32,16 @@ def episode(name: str, preset: str, max_pairs: int, ids: np.ndarray, action: tup
     ``jitter`` (m) moves every object's start along x: the noise floor, i.e. how many outcomes flip under a
     change as small as float rounding."""
     env = env_lib.make_env((name,), contacts=True, preset=preset, num_envs=len(ids), pregrasp_ids=[ids],
-                           scene_max_pairs=max_pairs)
+                           scene=SceneConfig(max_pairs=max_pairs))
     a = jnp.broadcast_to(jnp.asarray(action, jnp.float32), (len(ids), 4))
 
     def run(key):
-        def body(s, _):
-            s = env.step(s, a)
-            return s, s.metrics["broadphase_overflow"]
         s = env.reset(key)
         d = s.pipeline_state[0]
         s = s.replace(pipeline_state=(d.replace(qpos=d.qpos.at[:, env.scenes[0].idx.object_qpos].add(jitter)),))
-        s, over = jax.lax.scan(body, s, None, length=env.episode_length)
-        return s.metrics["success"], s.metrics["unstable"], over.max(axis=0)
+        u = acting.generate_unroll(env, s, lambda s, t: (a, ()), env.episode_length, record=False)
+        # overflow is 0 or 1 a step: its episode sum is > 0 where some step was not exact
+        return u.final.metrics["success"], u.final.metrics["unstable"], u.sums["broadphase_overflow"]
 
     compiled = jax.jit(run).lower(jax.random.PRNGKey(0)).compile()
     t0 = time.perf_counter()

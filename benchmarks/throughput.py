@@ -31,7 +31,10 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from mjx_grasp import OBJECTS, backend, broadphase, env as env_lib, objects as objects_lib, pregrasps as pregrasps_lib
+from mjx_grasp import (OBJECTS, acting, backend, broadphase, env as env_lib, objects as objects_lib,
+                       pregrasps as pregrasps_lib)
+from mjx_grasp.backend import WarpSizes
+from mjx_grasp.scene import SceneConfig
 
 
 def device_description() -> str:
@@ -67,11 +70,11 @@ def bench_mjx(name: str, batch: int, contacts: bool, steps: int, repeats: int, o
                            episode_steps=10**9, pregrasps=[_grasps(name)], **overrides)
 
     def run(state, key):
-        def body(s, k):
-            a = jax.random.uniform(k, (batch, env.action_size), minval=-1.0, maxval=1.0)
-            s = env.step(s, a)
-            return s, (s.reward.mean(), s.metrics["broadphase_overflow"].mean())
-        return jax.lax.scan(body, state, jax.random.split(key, steps))
+        keys = jax.random.split(key, steps)
+        act = lambda s, t: (jax.random.uniform(keys[t], (batch, env.action_size), minval=-1.0, maxval=1.0), ())
+        u = acting.generate_unroll(env, state, act, steps, record=False)
+        # per scene: the episode's return; the share of its steps in which the cull was not exact
+        return u.final, (u.sums["return"], u.sums["broadphase_overflow"] / steps)
 
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     jax.block_until_ready(state)
@@ -188,19 +191,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     names = list(OBJECTS) if a.objects == ["all"] else a.objects
     if a.tiny:
         a.batch_sizes, a.steps, a.repeats, a.c_batch, a.c_steps = [2], 2, 1, 2, 2
-    overrides = {}
-    if a.solver_iterations is not None:
-        overrides["scene_solver_iterations"] = a.solver_iterations
-    if a.ls_iterations is not None:
-        overrides["scene_ls_iterations"] = a.ls_iterations
-    if a.timestep is not None:
-        overrides["scene_timestep"] = a.timestep
-    if a.max_pairs is not None:
-        overrides["scene_max_pairs"] = a.max_pairs
-    if a.warp_contacts is not None:
-        overrides["warp_contacts"] = a.warp_contacts
-    if a.warp_rows is not None:
-        overrides["warp_rows"] = a.warp_rows
+    # The scene and warp-buffer flags as typed sub-configs (make_env's scene= / warp=), defaults where not given.
+    scene = {k: v for k, v in (("solver_iterations", a.solver_iterations), ("ls_iterations", a.ls_iterations),
+                               ("timestep", a.timestep), ("max_pairs", a.max_pairs)) if v is not None}
+    warp = {k: v for k, v in (("contacts", a.warp_contacts), ("rows", a.warp_rows)) if v is not None}
+    overrides = {"scene": SceneConfig(**scene), "warp": WarpSizes(**warp)}
     variants = {"yes": [True], "no": [False], "both": [True, False]}[a.contacts]
     header = (f"device: {device_description()} | host: {platform.node()} {os.cpu_count()} cores | "
               f"jax {jax.__version__} | mujoco {mujoco.__version__} | python {sys.version.split()[0]}")

@@ -5,7 +5,7 @@ Public interface (docs/paper.md, "Public interface"): ``OBJECTS``, ``make_env``,
 ``mjx_grasp.gen``, which none of these import.
 
 The package's names load on first use (PEP 562), so that ``from mjx_grasp import io`` (the learner's checkpoint
-writer) loads neither MuJoCo nor MJX.
+writer) and ``from mjx_grasp import acting`` (its rollout helper) load neither MuJoCo nor MJX.
 """
 
 from __future__ import annotations
@@ -21,12 +21,15 @@ _LAZY = {
     "make_config": "mjx_grasp.env",
     "make_env": "mjx_grasp.env",
     "WARP_IMPORT_MESSAGES": "mjx_grasp.mjx_import",
+    "SceneConfig": "mjx_grasp.scene",
+    "RewardConfig": "mjx_grasp.reward",
+    "WarpSizes": "mjx_grasp.backend",
 }
-_SUBMODULES = ("objects", "pregrasps", "hand", "scene", "contacts", "reward", "noise", "env", "backend",
+_SUBMODULES = ("acting", "objects", "pregrasps", "hand", "scene", "contacts", "reward", "noise", "env", "backend",
                "baselines", "brax_env", "broadphase", "io", "math", "paper", "gen")
 
-__all__ = ["OBJECTS", "EnvConfig", "GraspEnv", "PRESETS", "WARP_IMPORT_MESSAGES", "make_config", "make_env",
-           "pregrasps"]
+__all__ = ["OBJECTS", "EnvConfig", "GraspEnv", "PRESETS", "RewardConfig", "SceneConfig", "WARP_IMPORT_MESSAGES",
+           "WarpSizes", "make_config", "make_env", "pregrasps"]
 
 
 def __getattr__(name: str) -> Any:

@@ -40,8 +40,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
+from brax.envs.wrappers import training as brax_wrappers
 from flax import struct
 
+from mjx_grasp import acting
 from mjx_grasp import env as env_lib
 from mjx_grasp import objects as objects_lib
 from mjx_grasp import pregrasps as pregrasps_lib
@@ -184,27 +186,23 @@ def make_evaluator(env: BraxGraspEnv, make_policy: Callable, pregrasp_ids: Seque
                    deterministic: bool = True) -> Callable[[Any, jax.Array], dict[str, np.ndarray]]:
     """``evaluate(params, key) -> {metric: [N]}``: one episode from each of ``pregrasp_ids`` (N) with brax's
     policy ``make_policy(params, deterministic)``, every env metric of the last step (``success``: 1 held
-    through the drop test) and ``episode_return``. Compiled once for the ids; reuse it for every evaluation."""
+    through the drop test) and ``episode_return``, from one ``acting.generate_unroll`` over the episode.
+    Compiled once for the ids; reuse it for every evaluation."""
     ids = jnp.asarray(np.asarray(pregrasp_ids, np.int32))
     if ids.ndim != 1 or ids.size == 0:
         raise ValueError("pregrasp_ids: need a non-empty 1-D array")
-    step = jax.vmap(env.step)
+    batch = brax_wrappers.VmapWrapper(env)   # step: jax.vmap(env.step)
 
     @jax.jit
     def run(params, key):
         k_reset, k_act = jax.random.split(key)
         state = jax.vmap(env.reset_to)(jax.random.split(k_reset, ids.size), ids)
         policy = make_policy(params, deterministic=deterministic)
-
-        def body(carry, k):
-            s, ret = carry
-            action, _ = policy(s.obs, k)
-            s = step(s, action)
-            return (s, ret + s.reward), None
-
-        (state, ret), _ = jax.lax.scan(body, (state, jnp.zeros(ids.size)),
-                                       jax.random.split(k_act, env.episode_length))
-        return {**state.metrics, "episode_return": ret, "pregrasp": state.info["pregrasp"]}
+        keys = jax.random.split(k_act, env.episode_length)
+        unroll = acting.generate_unroll(batch, state, lambda s, t: (policy(s.obs, keys[t])[0], ()),
+                                        env.episode_length, record=False)
+        final = unroll.final
+        return {**final.metrics, "episode_return": unroll.sums["return"], "pregrasp": final.info["pregrasp"]}
 
     def evaluate(params, key):
         # brax hands out params with weak-typed scalars before training and strong ones after: one signature

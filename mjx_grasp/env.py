@@ -1,39 +1,15 @@
-"""The batched grasp-acquisition environment (docs/paper.md, "Simulation and episode", "Observations and reward").
+"""The batched grasp env: `EnvConfig` / `PRESETS` / `make_config`, `GraspEnv`, `make_env`.
 
-Natively batched, brax-style: ``reset(rng) -> State`` and ``step(state, action) -> State`` act on all
-``num_envs`` scenes at once; ``State.obs: [B, D]``, ``reward/done: [B]``. Every episode has the same fixed
-length (``episode_steps`` policy steps) and all scenes of a batch start together, so the time counter
-``info["t"]`` is one scalar. That lets the drop test, which runs inside the last ``step``, sit behind a
-``lax.cond`` that really branches (a per-scene predicate under ``vmap`` would turn it into a select that runs
-the drop test on every step). Learners that train K independent policies put them side by side in the batch
-(B = K * M) instead of vmapping the env.
+brax-style, natively batched: `reset(rng [2]) -> State` and `step(state, action [B, 4]) -> State` act on all
+B = `num_envs` scenes at once. `obs [B, 17 or 44]` (palm frame, SI units: 4 joint angles, object position and
+quaternion, twist, then with `contacts` the 9 x 3 link forces in N), `reward [B]`, `done [B]` (1 on step T),
+`metrics {name: [B]}`, `info` (`t`: one int32 scalar for the batch, `link_forces [B, 9, 3]`, `critic_obs [B, 44]`,
+...). Actions in [-1, 1] (clipped) are fractions of the motors' torque limits. The drop test runs inside the last
+step; a scene whose physics blows up is rolled back, frozen and flagged in `metrics["unstable"]`.
 
-A batch may mix objects: each object has its own MJX model, the batch is split into consecutive equal
-sub-batches (one per object, in the order of ``objects``), and each sub-batch is stepped with its own model
-(a static Python loop over the few objects, not over scenes).
-
-Episode (paper Sec. IV-C): the hand is welded at the origin; reset places the object so that the palm sits at
-the pre-grasp pose relative to it, with the pre-grasp's spread and the fingers open; gravity is off. The
-policy runs for ``episode_steps`` control steps of ``ctrl_dt``; then, inside the same jitted step, the drop
-test pushes the object's centre of mass with ``drop_force`` newtons along the world's "up" for
-``drop_duration`` s and then down for as long, the fingers holding the last action's torques. "Up" is the
-object's canonical +z at reset (the direction that was up when the object stood on the table the pre-grasp was
-planned on). Success: the centre of mass never leaves a ball of ``drop_radius`` around its position before
-the test (the paper's "within a 5 cm diameter").
-
-Observations (all in the palm frame, SI units): 4 joint angles (f1/f2/f3 medial flexion, spread; rad), object
-position relative to the palm site (3, m) and orientation (4, quaternion w, x, y, z), object linear and angular
-velocity (6, m/s, rad/s), and with ``contacts`` the 9 x 3 link forces (N): 17-D or 44-D. With ``pose_noise``
-the observed pose is perturbed each step (noise.py); the reward uses the true pose.
-
-After the last step, ``pipeline_state`` holds each scene as it is at the end of the drop test (observations,
-reward terms and metrics of that step are taken right after the policy's control step, before the test).
-
-Failure handling: a scene whose physics returns a non-finite state, or joint/object speeds above
-``max_speed``, is rolled back to its last good state, frozen there for the rest of the episode, flagged in
-``metrics["unstable"]``, gets zero reward from then on and fails the drop test. Other scenes are unaffected.
-With a broad-phase cull (``SceneConfig.max_pairs``, broadphase.py), ``metrics["broadphase_overflow"]`` flags
-each scene and control step in which the cull left out a pair that may touch (the step was then not exact).
+The episode: docs/paper.md, "Simulation and episode" and "Observations and reward". Why one time counter, the
+drop test behind a `lax.cond`, per-object sub-batches and what the last step returns: docs/physics.md, "The
+episode in the env".
 """
 
 from __future__ import annotations
@@ -121,28 +97,41 @@ PRESETS: dict[str, EnvConfig] = {
 }
 
 
-def make_config(preset: str = "paper", **overrides) -> EnvConfig:
+# EnvConfig's sub-configs, by field: what a caller passes instead of the former `scene_*` / `reward_*` / `warp_*`
+# keyword prefixes (which hid the sub-configs from signatures and type checkers).
+_SUB_CONFIGS = {"scene": scene_lib.SceneConfig, "reward": reward_lib.RewardConfig, "warp": backend_lib.WarpSizes}
+
+
+def make_config(preset: str = "paper", *, scene: scene_lib.SceneConfig | None = None,
+                reward: reward_lib.RewardConfig | None = None, warp: backend_lib.WarpSizes | None = None,
+                **overrides) -> EnvConfig:
+    """The preset's ``EnvConfig`` with ``overrides`` (``EnvConfig`` fields), validated. ``scene`` / ``reward`` /
+    ``warp``: replace the preset's sub-config whole (None: keep it), e.g. ``scene=SceneConfig(max_pairs=0)``."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}: expected one of {sorted(PRESETS)}")
-    cfg = PRESETS[preset]
-    scene_over = {k[6:]: overrides.pop(k) for k in list(overrides) if k.startswith("scene_")}
-    reward_over = {k[7:]: overrides.pop(k) for k in list(overrides) if k.startswith("reward_")}
-    warp_over = {k[5:]: overrides.pop(k) for k in list(overrides) if k.startswith("warp_")}
-    unknown = set(overrides) - {f.name for f in dataclasses.fields(EnvConfig)}
+    fields = {f.name for f in dataclasses.fields(EnvConfig)}
+    for key, value in overrides.items():
+        sub, _, field = key.partition("_")
+        if key not in fields and field and sub in _SUB_CONFIGS:
+            cls = _SUB_CONFIGS[sub]
+            if field not in {f.name for f in dataclasses.fields(cls)}:
+                raise ValueError(f"unknown environment option {key!r}: {cls.__name__} has no field {field!r}")
+            raise ValueError(f"environment option {key}={value!r} is gone: pass {sub}={cls.__name__}({field}="
+                             f"{value!r}) (from mjx_grasp import {cls.__name__})")
+    unknown = set(overrides) - fields
     if unknown:
         raise ValueError(f"unknown environment option(s) {sorted(unknown)}")
-    cfg = dataclasses.replace(
-        cfg,
-        **overrides,
-        scene=dataclasses.replace(cfg.scene, **scene_over),
-        reward=dataclasses.replace(cfg.reward, **reward_over),
-        warp=dataclasses.replace(cfg.warp, **warp_over),
-    )
+    subs = {"scene": scene, "reward": reward, "warp": warp}
+    for name, value in subs.items():
+        if value is not None and not isinstance(value, _SUB_CONFIGS[name]):
+            raise TypeError(f"{name}: expected a {_SUB_CONFIGS[name].__name__}, got {type(value).__name__}")
+    cfg = dataclasses.replace(PRESETS[preset], **overrides, **{k: v for k, v in subs.items() if v is not None})
     cfg.validate()
     return cfg
 
 
-# Observation layout (module docstring): obs[:, :STATE_SIZE] state, then with contacts the 9 x 3 link forces.
+# Observation layout: obs[:, :STATE_SIZE] the nominal state (module docstring), then with contacts the 9 x 3
+# link forces (N, palm frame).
 STATE_SIZE = 17
 CONTACT_SIZE = 27
 
@@ -437,15 +426,19 @@ class GraspEnv:
 def make_env(objects: Sequence[str | objects_lib.ObjectModel] | str | objects_lib.ObjectModel = ("drill",),
              contacts: bool = True, pose_noise: bool = False,
              preset: str = "paper", pregrasps: Sequence[pregrasps_lib.PregraspSet] | None = None,
-             pregrasp_ids: Sequence[np.ndarray] | np.ndarray | None = None, **overrides) -> GraspEnv:
+             pregrasp_ids: Sequence[np.ndarray] | np.ndarray | None = None, *,
+             scene: scene_lib.SceneConfig | None = None, reward: reward_lib.RewardConfig | None = None,
+             warp: backend_lib.WarpSizes | None = None, **overrides) -> GraspEnv:
     """Build the batched grasp environment (docs/paper.md, "Public interface").
 
     ``objects``: names from ``mjx_grasp.OBJECTS`` and/or ``objects.ObjectModel``s (a user's mesh:
     ``objects.from_mesh(path, mass)``), or one of either. ``pregrasps``: one set per object; by default the
     stored database (``pregrasps.load``) of named objects; an ``ObjectModel`` has none, so pass them
     (``pregrasps.generate(model)``; the command ``python -m train.trpo --mesh FILE`` does all of it).
-    ``overrides``: any ``EnvConfig`` field, ``scene_<field>`` for ``SceneConfig`` and ``reward_<field>`` for
-    ``RewardConfig``. ``pregrasp_ids``: fixed start pre-grasps (see ``GraspEnv``).
+    ``scene`` / ``reward`` / ``warp``: the physics, reward weights and warp buffers as typed sub-configs (None: the
+    preset's), e.g. ``make_env("drill", scene=SceneConfig(max_pairs=0), reward=RewardConfig(drop=5.0))``;
+    ``overrides``: any other ``EnvConfig`` field (``make_config``).
+    ``pregrasp_ids``: fixed start pre-grasps (see ``GraspEnv``).
     """
     if isinstance(objects, (str, objects_lib.ObjectModel)):
         objects = (objects,)
@@ -461,7 +454,8 @@ def make_env(objects: Sequence[str | objects_lib.ObjectModel] | str | objects_li
     names = tuple(o.name if isinstance(o, objects_lib.ObjectModel) else o for o in objects)
     if len(set(names)) != len(names):
         raise ValueError(f"objects listed twice: {names}")
-    cfg = make_config(preset, contacts=contacts, pose_noise=pose_noise, **overrides)
+    cfg = make_config(preset, contacts=contacts, pose_noise=pose_noise, scene=scene, reward=reward, warp=warp,
+                      **overrides)
     if pregrasps is None:
         own = [o.name for o in objects if isinstance(o, objects_lib.ObjectModel)]
         if own:

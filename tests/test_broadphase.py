@@ -82,7 +82,7 @@ def test_cull_is_exact_without_overflow_and_flags_when_too_small(donut):
 def test_env_physics_reports_overflow():
     """The env's physics loop flags a scene whose cull left out a pair that may touch (metrics["broadphase_overflow"])."""
     assert "broadphase_overflow" in env_lib.GraspEnv.metric_names()
-    small = env_lib.make_env("donut", preset="tiny", num_envs=3, scene_max_pairs=1)
+    small = env_lib.make_env("donut", preset="tiny", num_envs=3, scene=scene_lib.SceneConfig(max_pairs=1))
     s = small.scenes[0]
     d = jax.jit(small.reset)(jax.random.PRNGKey(0)).pipeline_state[0]
     physics = jax.jit(lambda d: small._physics(s, d, jnp.ones((3, 4)), jnp.zeros((3, 3)), 40))

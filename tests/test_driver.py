@@ -59,13 +59,13 @@ def test_cli_and_experiments_train_the_same_through_the_driver(tmp_path, monkeyp
 
 
 def test_learner_imports_no_command_and_no_grasp_env(tmp_path):
-    """Importing the learner, and writing a checkpoint (its one use of mjx_grasp: the stdlib-only mjx_grasp.io),
-    loads no command, no grasp env and no MuJoCo."""
+    """Importing the learner, and writing a checkpoint (its uses of mjx_grasp: the stdlib-only mjx_grasp.io and
+    the jax-only rollout helper mjx_grasp.acting), loads no command, no grasp env and no MuJoCo."""
     code = ("import sys, numpy as np, train.trpo, train.networks, train.normalize, train.cg; "
             "from train import checkpoint; "
             f"checkpoint.save({str(tmp_path)!r}, 1, {{'w': np.zeros(3)}}); "
             "bad = sorted(m for m in sys.modules if (m.startswith('mjx_grasp') and m not in ('mjx_grasp', "
-            "'mjx_grasp.io')) or m.split('.')[0] == 'mujoco' or m in "
+            "'mjx_grasp.io', 'mjx_grasp.acting')) or m.split('.')[0] == 'mujoco' or m in "
             "('train.cli', 'train.run', 'train.experiments', 'train.experiments.cli', 'train.config')); "
             "print(bad)")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120,

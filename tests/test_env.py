@@ -242,3 +242,26 @@ def test_bad_config_is_refused():
         env_lib.make_config("tiny", num_env=3)
     with pytest.raises(ValueError, match="multiple of the physics step"):
         env_lib.make_config("tiny", ctrl_dt=0.003)
+
+
+def test_sub_configs_are_typed_and_the_old_prefixes_say_what_to_pass():
+    """make_config / make_env take `scene=SceneConfig(...)`, `reward=RewardConfig(...)`, `warp=WarpSizes(...)`;
+    the former `scene_<field>=` string prefixes are refused with the call to make instead (no env is built)."""
+    from mjx_grasp import RewardConfig, SceneConfig, WarpSizes
+
+    cfg = env_lib.make_config("tiny", num_envs=2, scene=SceneConfig(max_pairs=0, timestep=0.002),
+                              reward=RewardConfig(drop=5.0), warp=WarpSizes(rows=40))
+    assert (cfg.num_envs, cfg.scene.max_pairs, cfg.scene.timestep, cfg.reward.drop, cfg.warp.rows) == (
+        2, 0, 0.002, 5.0, 40)
+    assert cfg.episode_steps == env_lib.PRESETS["tiny"].episode_steps          # the rest stays the preset's
+    assert env_lib.make_config("tiny", scene=None) == env_lib.PRESETS["tiny"]  # None keeps the preset's
+    with pytest.raises(ValueError, match=r"scene_max_pairs=0 is gone: pass scene=SceneConfig\(max_pairs=0\)"):
+        env_lib.make_config("tiny", scene_max_pairs=0)
+    with pytest.raises(ValueError, match=r"pass reward=RewardConfig\(drop=5.0\)"):
+        env_lib.make_env("donut", preset="tiny", reward_drop=5.0)             # refused before anything loads
+    with pytest.raises(ValueError, match=r"pass warp=WarpSizes\(rows=0\)"):
+        env_lib.make_config("tiny", warp_rows=0)
+    with pytest.raises(ValueError, match="SceneConfig has no field 'bogus'"):
+        env_lib.make_config("tiny", scene_bogus=1)
+    with pytest.raises(TypeError, match="scene: expected a SceneConfig"):
+        env_lib.make_config("tiny", scene={"max_pairs": 0})

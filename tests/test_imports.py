@@ -24,6 +24,8 @@ MESH_LIBRARIES = ("trimesh", "scipy", "coacd")
 COMPAT_REEXPORTS = {"mjx_grasp.objects": {"from_mesh"}, "mjx_grasp.pregrasps": {"generate", "handmade"}}
 LEARNER_CORE = ("train.trpo", "train.trpo.algorithm", "train.trpo.config", "train.trpo.loop", "train.networks",
                 "train.normalize", "train.cg")
+# The env side's modules the learner may reach (jax / flax / stdlib only): its checkpoint writer and its rollout.
+LEARNER_MAY_USE = {"mjx_grasp", "mjx_grasp.io", "mjx_grasp.acting"}
 
 
 def _run(code: str) -> dict:
@@ -215,3 +217,19 @@ def test_whole_import_graph_is_acyclic_and_learner_core_is_clean():
     for m in LEARNER_CORE:
         bad = {t for t in _imports(m, include_main=True) if t.split(".")[0] == "mjx_grasp" or t == "train.cli"}
         assert not bad, f"{m} imports {sorted(bad)}"
+
+
+def test_learner_reaches_only_the_stdlib_and_jax_modules_of_mjx_grasp():
+    """Everything the learner core imports, transitively (train.acting, checkpoint, ... included), reaches of
+    mjx_grasp only LEARNER_MAY_USE, and those import no other module of ours (so no MuJoCo, no env)."""
+    seen, todo = set(), list(LEARNER_CORE)
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo += sorted(_imports(m, include_main=True))
+    reached = {m for m in seen if m.split(".")[0] == "mjx_grasp"}
+    assert reached <= LEARNER_MAY_USE, sorted(reached - LEARNER_MAY_USE)
+    assert "mjx_grasp.acting" in reached                      # the learner's rollout is the env side's helper
+    for m in LEARNER_MAY_USE - {"mjx_grasp"}:
+        assert _imports(m, include_main=True) <= {"mjx_grasp"}, m

@@ -398,9 +398,14 @@ def test_resume_across_a_new_metric_pads_its_history_with_nan(tmp_path):
 
 
 def test_envs_satisfy_the_protocol_and_unroll_matches_stepping():
-    """protocol.BatchedEnv is what the learner relies on; acting.generate_unroll is env.step in a lax.scan."""
+    """protocol.BatchedEnv is what the learner relies on; acting.generate_unroll (the env side's one rollout
+    helper, mjx_grasp.acting, re-exported) is env.step in a lax.scan."""
+    import mjx_grasp.acting
+
     from train import acting
     from train.protocol import BatchedEnv, EnvState
+
+    assert acting.generate_unroll is mjx_grasp.acting.generate_unroll
 
     env = PointMassEnv(num_envs=4, episode_length=5)
     assert isinstance(env, BatchedEnv)

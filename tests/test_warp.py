@@ -110,7 +110,7 @@ def test_bad_impl_is_a_clear_error(monkeypatch):
     with pytest.raises(ValueError, match="unknown physics implementation"):
         env_lib.make_config("tiny", impl="cuda")
     with pytest.raises(ValueError, match="warp sizes"):
-        env_lib.make_config("tiny", impl="warp", warp_rows=0)
+        env_lib.make_config("tiny", impl="warp", warp=backend.WarpSizes(rows=0))
     monkeypatch.setattr(backend, "warp_available", lambda: False)
     with pytest.raises(ValueError, match="warp-lang"):
         env_lib.make_config("tiny", impl="warp")

@@ -54,11 +54,11 @@ def training_env(objects: Sequence[Any], *, contacts: bool, noise: bool, preset:
     """The grasp env of a training (mjx_grasp.make_env), kept per process by what defines it (unless `cache` is
     False, e.g. a user's mesh): a second training in one process (a resume, the tests, an experiment's tables)
     reuses the first one's compiled programs, which jax keys on the env object."""
-    from mjx_grasp import make_env
+    from mjx_grasp import SceneConfig, make_env
 
     def build():
         return make_env(tuple(objects), contacts=contacts, pose_noise=noise, preset=preset, pregrasps=list(pregrasp_sets),
-                        pregrasp_ids=pregrasp_ids, num_envs=num_envs, scene_max_pairs=max_pairs, impl=impl)
+                        pregrasp_ids=pregrasp_ids, num_envs=num_envs, scene=SceneConfig(max_pairs=max_pairs), impl=impl)
 
     if not cache:
         return build()

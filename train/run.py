@@ -36,6 +36,7 @@ def fixed_description(pset, n: int) -> str:
 def run(config: RunConfig, launch: Launch) -> dict:
     """Train `config` as `launch` says; returns a summary dict (also written as summary.json)."""
     from mjx_grasp import pregrasps as pregrasps_lib
+    from mjx_grasp.scene import SceneConfig
     from train import checkpoint as ckpt
     from train import driver, evaluation, sharding, trpo
     from train.user_mesh import prepare_mesh
@@ -128,8 +129,8 @@ def run(config: RunConfig, launch: Launch) -> dict:
     if a.eval:
         def build_eval():
             return evaluation.split_env(objects, eval_split, a.contacts, a.noise, a.preset, pregrasp_sets=sets,
-                                        ids=chosen, max_per_object=a.eval_max or None, scene_max_pairs=max_pairs,
-                                        impl=a.impl)
+                                        ids=chosen, max_per_object=a.eval_max or None,
+                                        scene=SceneConfig(max_pairs=max_pairs), impl=a.impl)
 
         eval_env, eval_ids = (build_eval() if a.mesh is not None else driver.cached(
             ("eval", env, a.eval_max, eval_split), build_eval))

@@ -10,11 +10,13 @@ max_geom_pairs broad phase ranks by), and how many are in contact, over CT-style
 import sys, time, numpy as np, jax, jax.numpy as jnp
 from mujoco.mjx._src import collision_driver as cd
 from mjx_grasp import env as env_lib, baselines
+from mjx_grasp.scene import SceneConfig
 
 obj = sys.argv[1]; n = int(sys.argv[2]) if len(sys.argv) > 2 else 64
 # As when the record was made (2026-12-14): every pair collided (the default has culled the donut and the tape
 # since, which would leave MJX's slots a per-scene subset) and the 2 ms physics step of that date.
-env = env_lib.make_env((obj,), contacts=False, preset="short", num_envs=n, scene_max_pairs=0, scene_timestep=0.002)
+env = env_lib.make_env((obj,), contacts=False, preset="short", num_envs=n, 
+                        scene=SceneConfig(max_pairs=0, timestep=0.002))
 sc = env.scenes[0]; mjm = sc.mj_model
 groups = cd._geom_groups(mjm)
 grid = np.array(baselines.ct_grid(), np.float32)

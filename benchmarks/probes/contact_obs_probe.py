@@ -15,6 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import mjx_grasp
+from mjx_grasp import acting
+from mjx_grasp.scene import SceneConfig
 from train import render, trpo
 from train.normalize import normalise
 
@@ -33,15 +35,11 @@ def main(argv: list[str] | None = None) -> dict:
     # The scene the policies were trained and probed in (2026-12-14): every pair collided, the 2 ms physics step
     # (today's defaults cull the donut and the tape and step four objects at 5 ms).
     env = mjx_grasp.make_env((a.object,), contacts=True, preset="short", num_envs=a.num_envs, split="test",
-                             scene_max_pairs=0, scene_timestep=0.002)
+                             scene=SceneConfig(max_pairs=0, timestep=0.002))
 
     def run(rng):
-        s = env.reset(rng)
-
-        def body(s, _):
-            return env.step(s, trpo.act(policy, norm, s.obs)), s.obs
-
-        return jax.lax.scan(body, s, None, length=a.steps)[1]   # the policy phase only
+        act = lambda s, t: (trpo.act(policy, norm, s.obs), ())
+        return acting.generate_unroll(env, env.reset(rng), act, a.steps).steps[0]   # obs before each policy step
 
     obs = np.asarray(jax.jit(run)(jax.random.PRNGKey(0)))  # [T, B, 44]
     z = np.asarray(normalise(norm, jnp.asarray(obs)))

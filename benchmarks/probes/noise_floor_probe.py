@@ -20,14 +20,15 @@ import jax.numpy as jnp
 import numpy as np
 
 import mjx_grasp
-from mjx_grasp import pregrasps
+from mjx_grasp import acting, pregrasps
+from mjx_grasp.scene import SceneConfig
 
 
 def moved_outcomes(name: str, preset: str, ids: np.ndarray, action: tuple, jitter: float) -> tuple[np.ndarray, float]:
     """Held (bool ``[len(ids)]``) of one constant-action episode from each pre-grasp ``ids``, every pair collided
-    (``scene_max_pairs=0``), each object moved ``jitter`` m along x at reset; and the seconds it took."""
+    (``SceneConfig(max_pairs=0)``), each object moved ``jitter`` m along x at reset; and the seconds it took."""
     env = mjx_grasp.make_env((name,), contacts=True, preset=preset, num_envs=len(ids), pregrasp_ids=[ids],
-                             scene_max_pairs=0)
+                             scene=SceneConfig(max_pairs=0))
     a = jnp.broadcast_to(jnp.asarray(action, jnp.float32), (len(ids), 4))
     x = env.scenes[0].idx.object_qpos                      # the object's free-joint x in qpos
 
@@ -35,8 +36,8 @@ def moved_outcomes(name: str, preset: str, ids: np.ndarray, action: tuple, jitte
         s = env.reset(key)
         d = s.pipeline_state[0]
         s = s.replace(pipeline_state=(d.replace(qpos=d.qpos.at[:, x].add(jitter)),))
-        s, _ = jax.lax.scan(lambda s, _: (env.step(s, a), None), s, None, length=env.episode_length)
-        return s.metrics["success"]
+        return acting.generate_unroll(env, s, lambda s, t: (a, ()), env.episode_length, record=False
+                                      ).final.metrics["success"]
 
     compiled = jax.jit(run).lower(jax.random.PRNGKey(0)).compile()
     t0 = time.perf_counter()

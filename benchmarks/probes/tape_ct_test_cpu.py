@@ -18,6 +18,7 @@ from pathlib import Path
 import jax
 
 from mjx_grasp import baselines, pregrasps
+from mjx_grasp.scene import SceneConfig
 
 ACTION = (1.0, 1.0, 1.0, 0.0)   # grid (flex 1.0, spread 0.0): best on train, 194/350 (the H200 baselines_tape.log)
 
@@ -38,8 +39,8 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.perf_counter()
     # The scene of that date: twelve wedge mesh assets (shared since the fourth session) and every pair collided
     # (the tape is culled to 48 pairs since 2026-12-14); the tape's 2 ms step is still today's.
-    roll = baselines.ConstantTorqueRollout("tape", pset, len(ids), a.preset, scene_share_meshes=False,
-                                           scene_max_pairs=0)
+    roll = baselines.ConstantTorqueRollout("tape", pset, len(ids), a.preset,
+                                           scene=SceneConfig(share_meshes=False, max_pairs=0))
     out = roll(ids, ACTION)
     k, n = int(out["success"].sum()), len(ids)
     lo, hi = baselines.wilson_interval(k, n)
