@@ -1,39 +1,12 @@
-"""The BarrettHand (BH-282) as an MJCF model built from primitives.
+"""The BarrettHand (BH-282) as an MJCF built from primitives: `HandSpec` (its constants), `mjcf` (fragments for
+the scene), `standalone_xml`. No public MJCF of the hand exists, so this module is the source of truth
+(`python -m mjx_grasp.hand --out assets/hand` writes a viewing copy; a test checks it is current).
 
-No public MJCF of the BarrettHand exists, so this module is the source of truth: it writes the hand's
-MJCF from the constants below (``python -m mjx_grasp.hand --out assets/hand`` writes a standalone copy for
-viewing; a test checks that copy is current).
-
-Frames and units: metres, kilograms, radians. The *hand frame* is the palm's base frame: +z is the approach
-direction (fingers point along +z when open), fingers 1 and 2 sit on the +y side, finger 3 on the -y side.
-The palm site ``palm`` lies on the palm's contact surface, with the hand frame's axes; it is the "palm frame"
-in which contact forces are reported. The hand's base is welded to the world at the origin (the paper keeps
-the base fixed and only the fingers move), so world frame = hand frame.
-
-Dimensions and masses (jhu-lcsr ``barrett_model`` URDF, Barrett's wiki, libbarrett):
-- spread pivots of fingers 1/2 at x = -/+25 mm, z = 41.5 mm; finger 3's (fixed) knuckle opposite;
-- knuckle (proximal) link 50 mm out, 33.9 mm up to the flexion joint (z = 75.4 mm), 0.141 kg;
-- medial link 69.9 mm joint to joint, 0.062 kg; distal link (fingertip) about 50 mm, 0.041 kg;
-- ranges: inner (medial) flexion 0..140 deg, distal 0..48 deg, spread 0..180 deg (60 deg = three fingers
-  120 deg apart).
-The palm (0.60 kg) is part of the fixed base, so its mass does not enter the dynamics.
-
-Actuation: four torque motors (flexion of fingers 1, 2, 3 and spread). Each motor's control is in [-1, 1]
-and its gear is the torque limit, so an action of 1 is full torque:
-- flexion: 2.0 N m. The real hand's fingertip force is about 15-20 N; with the coupled finger's lever arm of
-  0.07-0.12 m from the flexion joint this gives about 17 N at the tip and 28 N at mid-link, inside that range;
-- spread: 1.0 N m (the spread only pre-shapes; its drive on the real hand is back-drivable only when powered).
-Coupling: the distal joint follows the medial one at 1/3 of its angle (gear ratio 125 : 375), modelled as a
-joint equality constraint; fingers 1 and 2 spread symmetrically through a second equality. The real hand's
-breakaway clutch (TorqueSwitch), which lets the tip keep closing once the medial link is blocked, is NOT
-modelled: the coupling is rigid. Documented gap; a clutch would replace the distal equality by a tendon.
-Motor dynamics: reflected rotor inertia (``armature``) 0.01 kg m^2 and viscous damping 0.5 N m s on each
-flexion joint, which gives the real hand's closing time of about 1 s at full torque and keeps the 2 ms
-physics step stable. These two numbers are modelling choices, not measured values.
-
-Collision: the palm is a box, every finger link a capsule (capsules and boxes collide fast in MJX, and
-cylinder-box pairs are not implemented there). All hand geoms have contype = conaffinity = 0: the scene adds
-explicit contact pairs between these geoms and the object, so the hand never collides with itself.
+Units: m, kg, rad, N m. Hand frame = the palm's base frame = world frame (the base is welded at the origin): +z
+the approach direction, fingers 1 and 2 on the +y side, finger 3 on -y. The site `palm`, on the palm's contact
+surface with the hand frame's axes, is the palm frame of the contact forces. Actions in [-1, 1] scale each
+motor's torque limit (its gear). The figures and their sources: docs/paper.md, "Hand"; the modelling choices
+(coupling without the breakaway clutch, motor dynamics, capsules): docs/physics.md, "The hand model".
 """
 
 from __future__ import annotations
@@ -56,7 +29,7 @@ HAND_GEOMS: tuple[str, ...] = (PALM_GEOM,) + SENSING_LINKS
 
 @dataclasses.dataclass(frozen=True)
 class HandSpec:
-    """Physical constants of the hand (SI units, hand frame). Defaults: BH-282 figures, see module doc."""
+    """Physical constants of the hand (SI units, hand frame). Defaults: BH-282 figures (docs/paper.md, "Hand")."""
 
     spread_pivot_x: float = 0.025      # m, |x| of the spread pivots of fingers 1 and 2
     spread_pivot_z: float = 0.0415     # m

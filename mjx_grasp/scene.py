@@ -1,25 +1,10 @@
-"""One MuJoCo model holding the BarrettHand and one object, and its MJX counterpart.
+"""One MuJoCo model of the BarrettHand and one object: `SceneConfig`, `scene_xml`, `build`, and its static ids
+(`index`). SI units; world frame = hand frame (the hand is welded at the origin; the object's free joint starts
+there and reset places it).
 
-Settings follow the MJX performance notes (and are pinned by tests/test_scene.py and benchmarks/):
-- gravity off (the paper disables it for the whole episode);
-- explicit ``<pair>`` contacts only, between the 10 hand geoms and each collision piece of the object:
-  every geom has contype = conaffinity = 0, so MJX never tests hand-hand or piece-piece pairs, and the contact
-  buffer is capped at exactly the pairs' maximum contact counts;
-- Newton solver with few iterations (``solver_iterations`` 2, ``ls_iterations`` 4): a grasp converges in a
-  handful of Newton steps because only O(10) contacts are active, and the solve is warm-started from the last
-  substep. Fewer iterations is the first speed lever (docs/paper.md, "Stack facts"). Chosen by
-  ``benchmarks/solver_fidelity.py`` (C MuJoCo, full-torque CT episodes + drop test against a converged 100/50
-  solve, all five objects, results/fidelity/): 2/4 keeps every object's success rate within 2.7 points of the
-  converged one and 95-99 % of the per-pre-grasp outcomes; 1/4 (the fastest) flips 14 % of the tape's outcomes,
-  so it is not the default; 4/8 agrees on 98-100 %. The drop-test tests pin that grasps still behave;
-- pyramidal friction cones, condim 3 (MJX's fast path; torsional friction is not needed for a drop test);
-- ``eulerdamp`` off: joint damping is small against the armature (b dt / I = 0.1), so explicit damping is
-  stable, and the implicit damping solve is an extra factorisation per step in MJX;
-- physics step per object (``VALIDATED_TIMESTEP``): 5 ms (2 substeps of the 10 ms control step) for the donut,
-  bottle, hammer and drill, 2 ms (5 substeps) for the tape and any other object. Chosen by
-  ``benchmarks/solver_fidelity.py`` (C MuJoCo, paper episode, full-torque CT + drop test on the 150 test
-  pre-grasps): 5 ms keeps 98.7-99.3 % of the 2 ms outcomes on the four, while the tape drops to 90.7 % at 5 ms
-  and 95.3 % at 2.5 ms (its 1 um noise floor is 96 %); docs/physics.md.
+The settings (gravity off, explicit hand-object pairs only, Newton 2 / 4, pyramidal cones, `eulerdamp` off), the
+per-object physics step (`VALIDATED_TIMESTEP`) and broad-phase cull (`VALIDATED_MAX_PAIRS`), and the
+measurements that chose them: docs/physics.md, "The scene".
 """
 
 from __future__ import annotations
@@ -62,16 +47,13 @@ class SceneConfig:
     max_pairs: int = -1
 
 
-# Broad-phase cull (SceneConfig.max_pairs) of the objects with large collision groups, where it was measured
-# to change no outcome: benchmarks/cull_fidelity.py over every test pre-grasp, and the H100 speed-up, in
-# benchmarks/RESULTS.md (2026-12-14, seventh session). The donut's largest group has 90 pairs, the tape's 108;
-# the other objects' groups have at most 19 pairs, which no useful K would cut.
-# The tape's 32 left out a pair that may touch in 1.3-2.7 % of its paper-length episodes; 48 in none of 150.
+# Broad-phase cull (SceneConfig.max_pairs) of the objects with large collision groups, where it was measured to
+# change no outcome (docs/physics.md, "The broad-phase cull").
 VALIDATED_MAX_PAIRS: dict[str, int] = {"donut": 32, "tape": 48}
 
 
-# Physics step of the objects where a step above 2 ms was measured to keep the outcomes (module docstring;
-# results/fidelity/substeps_test_T1000.md). The tape is not here: it keeps 2 ms.
+# Physics step (s) of the objects where a step above 2 ms was measured to keep the outcomes (docs/physics.md, "The
+# physics step"; results/fidelity/substeps_test_T1000.md). The tape is not here: it keeps 2 ms.
 DEFAULT_TIMESTEP = 0.002
 VALIDATED_TIMESTEP: dict[str, float] = {"donut": 0.005, "bottle": 0.005, "hammer": 0.005, "drill": 0.005}
 
@@ -163,6 +145,7 @@ class SceneIndex:
 
 
 def index(m: mujoco.MjModel) -> SceneIndex:
+    """The ids the env reads from a scene built by `build`; raises if a hand joint or sensing geom is missing."""
     def jid(name: str) -> int:
         i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
         if i < 0:
