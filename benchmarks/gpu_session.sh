@@ -3,6 +3,7 @@
 #   bash benchmarks/gpu_session.sh baselines   # issue 4: CT + physics-score pass, all five objects
 #   bash benchmarks/gpu_session.sh main        # short of device time: baselines, then throughput
 #   bash benchmarks/gpu_session.sh short       # least device time: score pass, then throughput
+#   LIMIT=300 OBJS="donut bottle" bash benchmarks/gpu_session.sh score   # issue 21: the score pass alone
 #   bash benchmarks/gpu_session.sh table2      # issue 6: Table II at the GPU size the budget allows
 #   bash benchmarks/gpu_session.sh table2all [ENVS] [TRAIN_S]   # issue 6: Table II, all five objects, one call
 #   bash benchmarks/gpu_session.sh trainspeed [ENVS] [ITERS]     # issue 7: a paper-preset iteration's split
@@ -186,6 +187,12 @@ main)
   done
   score_pass 400
   throughput_rest 585
+  ;;
+score)
+  # Issue 21: the physics-score pass alone (P>0.5 on the test split, 31 noisy trials, paper episode) for OBJS,
+  # each process cut at LIMIT s; the scored pre-grasp files come back under pregrasps/.
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false
+  score_pass ${LIMIT:-300}
   ;;
 short)
   # Least device time: the physics-score pass (issue 4), then throughput (issue 7) in what is left.
