@@ -67,7 +67,9 @@ def test_adapter_under_brax_wrappers_matches_native_env(envs):
     np.testing.assert_allclose(np.asarray(obs)[T:2 * T - 1], n_obs[T:2 * T - 1], atol=1e-4)
     np.testing.assert_allclose(np.asarray(rew), n_rew, atol=1e-4)
     np.testing.assert_array_equal(np.asarray(succ), n_succ)
-    np.testing.assert_allclose(np.asarray(disp), n_disp, atol=1e-5)
+    # a scene that flew off (tens of cm) drifts apart in the last float bits between the vmapped and the batched
+    # program: relative there, absolute near 0 (the success flags above are compared exactly)
+    np.testing.assert_allclose(np.asarray(disp), n_disp, rtol=1e-4, atol=1e-5)
     np.testing.assert_array_equal(np.asarray(done), n_done)
     assert np.asarray(done)[[T - 1, 2 * T - 1]].all() and np.asarray(done).sum() == 2 * B
     # the drop test ran at the end of each episode and only there
