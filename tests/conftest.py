@@ -19,3 +19,21 @@ _REPO = Path(__file__).resolve().parents[1]
 jax.config.update("jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] not in ("0", ""))
 jax.config.update("jax_compilation_cache_dir", str(_REPO / ".jax_cache"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+# Seconds each heavy file took on a fresh clone (2-core CPU, cold cache, 2026-12-17: benchmarks/RESULTS.md).
+# pytest-xdist hands out whole files (`--dist loadfile`) in collection order when run with
+# `--no-loadscope-reorder` (.ci/run): the heaviest first, so that no long file starts last on one worker while
+# the other idles (its default orders files by their number of tests, which put these last).
+_FILE_SECONDS = {"test_ppo.py": 471, "test_reliability.py": 439, "test_broadphase.py": 432, "test_benchmarks.py": 415,
+                 "test_experiments.py": 266, "test_render.py": 203, "test_learner.py": 199, "test_sharding.py": 193,
+                 "test_baselines.py": 126, "test_warp.py": 120, "test_env.py": 99, "test_trpo.py": 90,
+                 "test_driver.py": 81}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Heaviest test files first (stable: a file's tests keep their order and stay together)."""
+    first = {}
+    for i, item in enumerate(items):
+        first.setdefault(item.path.name, i)
+    items.sort(key=lambda item: (-_FILE_SECONDS.get(item.path.name, 0), first[item.path.name]))
