@@ -9,6 +9,7 @@
 #   bash benchmarks/gpu_session.sh trainspeed [ENVS] [ITERS]     # issue 7: a paper-preset iteration's split
 #   bash benchmarks/gpu_session.sh physics       # issue 17: MJX-JAX, every object, + warp drill/tape, same card
 #   bash benchmarks/gpu_session.sh learner [BUDGET_S]   # issue 18: learner variants (VARIANTS), paper preset, warp
+#   bash benchmarks/gpu_session.sh ppo            # issue 23: brax PPO vs TRPO (BUDGET_S each), adapter cost
 #   bash benchmarks/gpu_session.sh warptrain [ENVS]  # issue 17: 100-iteration paper-preset drill run on warp
 #   bash benchmarks/gpu_session.sh cull          # issue 7: the tight broad phase on tape + donut (K=32: another K), profile
 # On the lent machine, with .whl carried (see README). Logs and JSON go to $OUT, packed into $OUT/session.tgz.
@@ -105,6 +106,15 @@ physics)
     --impls jax --batch-sizes 65536 --steps 20 --repeats 2 --no-c --out $OUT/throughput_jax.json 2>&1 | w throughput_jax.log
   timeout $((${LIMIT:-560} - SECONDS)) python3 benchmarks/throughput.py --objects drill tape --impls warp \
     --batch-sizes 65536 --steps 20 --repeats 2 --no-c --out $OUT/throughput_warp.json 2>&1 | w throughput_warp.log
+  ;;
+ppo)
+  # Issue 23: brax's PPO on the adapter against our TRPO, drill, paper episode, the same training seconds each
+  # (BUDGET_S, compile included), then the adapter's throughput against the native env, until LIMIT s.
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
+  timeout $((${LIMIT:-575} - 90 - SECONDS)) python3 benchmarks/ppo_vs_trpo.py --object drill --preset paper \
+    --budget-s ${BUDGET_S:-120} --eval-every-s $((${BUDGET_S:-120} / 3)) --out $OUT/ppo_vs_trpo 2>&1 | w ppo_vs_trpo.log
+  timeout $((${LIMIT:-575} - SECONDS)) python3 benchmarks/adapter_throughput.py --objects drill --batch-sizes 4096 \
+    --steps 20 --repeats 2 --episode-preset short --out $OUT/adapter_throughput.json 2>&1 | w adapter_throughput.log
   ;;
 learner)
   # Issue 18: learner variants on the drill, paper preset, for the same training seconds each (default: today's
