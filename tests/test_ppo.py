@@ -3,9 +3,11 @@
 - The adapter under brax's own training wrappers (VmapWrapper / EpisodeWrapper / AutoResetWrapper) gives the
   native batched env's observations, rewards and drop-test outcomes for the same pre-grasps, over two episodes
   (the auto-reset one starts at step 0 again: the drop test runs at the end of each episode only), and reports
-  no truncation.
-- ``python -m train.ppo`` end to end on a tiny config: brax's ``ppo.train`` runs, its evaluation returns the env's
-  success metric, and the outputs (args, metrics, checkpoint that loads, eval on test pre-grasps) are written.
+  no truncation; under brax's EvalWrapper too (its evaluator's env), whose episode sums are the env's success
+  and return of the first episode (what ``--brax-evals`` reports as ``eval/episode_success``).
+- ``python -m train.ppo`` end to end on a tiny config (the CPU default, no brax evaluation: the wrappers above
+  pin what it would report, and a faked ``ppo.train`` that ``--brax-evals`` reaches it): brax's ``ppo.train``
+  runs and the outputs (args, metrics, checkpoint that loads, eval on test pre-grasps) are written.
 - Bad flags exit 2 with one line, before anything compiles.
 """
 
@@ -32,7 +34,9 @@ def envs():
 def test_adapter_under_brax_wrappers_matches_native_env(envs):
     native, adapter = envs
     T = adapter.episode_length
-    wrapped = brax_wrappers.wrap(adapter, episode_length=T)   # what brax's ppo.train builds
+    # What brax's ppo.train builds: the training wrappers, and its evaluator's EvalWrapper around them (one
+    # program for both: the EvalWrapper only adds its episode sums to the state's info).
+    wrapped = brax_wrappers.EvalWrapper(brax_wrappers.wrap(adapter, episode_length=T))
     actions = jax.random.uniform(jax.random.PRNGKey(1), (2 * T, B, 4), minval=-1.0, maxval=1.0)
 
     def roll_adapter(keys, acts):
@@ -42,10 +46,11 @@ def test_adapter_under_brax_wrappers_matches_native_env(envs):
             s = wrapped.step(s, a)
             return s, (s.obs, s.reward, s.done, s.info["truncation"], s.metrics["success"],
                        s.metrics["drop_displacement"], s.pipeline_state.episode["t"])
-        return s0, jax.lax.scan(f, s0, acts)[1]
+        last, out = jax.lax.scan(f, s0, acts)
+        return s0, last.info["eval_metrics"], out
 
-    s0, (obs, rew, done, trunc, succ, disp, t) = jax.jit(roll_adapter)(jax.random.split(jax.random.PRNGKey(0), B),
-                                                                       actions)
+    s0, evals, (obs, rew, done, trunc, succ, disp, t) = jax.jit(roll_adapter)(
+        jax.random.split(jax.random.PRNGKey(0), B), actions)
     ids = np.asarray(s0.info["pregrasp"])   # the pre-grasps brax's reset drew, one per slot
 
     def roll_native(acts):
@@ -78,6 +83,12 @@ def test_adapter_under_brax_wrappers_matches_native_env(envs):
     assert not np.asarray(trunc).any()            # the drop test is a termination
     # the counter lives in pipeline_state: the auto-reset after step T puts it back to 0
     np.testing.assert_array_equal(np.asarray(t)[:, 0], np.r_[1:T, 0, 1:T, 0])
+    # brax's evaluator reports eval/episode_<metric>: the EvalWrapper's sums over each slot's first episode
+    np.testing.assert_array_equal(np.asarray(evals.episode_metrics["success"]), n_succ[:T].sum(0))
+    np.testing.assert_array_equal(np.asarray(evals.episode_metrics["success"]), n_succ[T - 1])  # the drop test's
+    np.testing.assert_allclose(np.asarray(evals.episode_metrics["reward"]), n_rew[:T].sum(0), rtol=1e-4, atol=1e-4)
+    np.testing.assert_array_equal(np.asarray(evals.episode_steps), T)
+    assert not np.asarray(evals.active_episodes).any()
 
 
 def test_adapter_interface(envs):
@@ -92,7 +103,7 @@ def test_adapter_interface(envs):
 
 
 TINY = ["--objects", OBJECT, "--preset", "tiny", "--ppo-preset", "tiny", "--num-timesteps", "32", "--num-evals",
-        "1", "--brax-evals", "--eval-max", "4", "--jax-cache", ""]
+        "1", "--eval-max", "4", "--jax-cache", ""]
 
 
 @pytest.fixture(scope="module")
@@ -108,11 +119,9 @@ def test_cli_trains_with_brax_ppo_and_writes_outputs(cli_run):
     assert args["object"] == OBJECT and args["ppo"]["num_envs"] == 4
     lines = (out / "metrics.csv").read_text().splitlines()
     header = lines[0].split(",")
-    # brax's evaluation (EvalWrapper over the adapter, episodes from test pre-grasps) reports the env's success
-    assert "eval/episode_success" in header and "training/sps" in header and len(lines) == 2   # num_evals 1
-    col = header.index("eval/episode_success")
-    for row in lines[1:]:
-        assert 0.0 <= float(row.split(",")[col]) <= 1.0
+    # no brax evaluation (the CPU default): brax's training metrics only
+    assert "training/sps" in header and len(lines) == 2   # num_evals 1
+    assert not any(k.startswith("eval/") for k in header)
     assert summary["env_steps"] >= 32
     (res,) = json.loads((out / "eval.json").read_text())
     assert res["split"] == "test" and res["n"] == 4 and 0 <= res["successes"] <= 4
@@ -127,6 +136,26 @@ def test_cli_trains_with_brax_ppo_and_writes_outputs(cli_run):
     action, _ = make_policy(params, deterministic=True)(
         {"state": jnp.zeros((1, 44)), "privileged_state": jnp.zeros((1, 45))}, jax.random.PRNGKey(0))
     assert action.shape == (1, 4) and np.isfinite(np.asarray(action)).all()
+
+
+def test_brax_evals_flag_reaches_brax_ppo(tmp_path, monkeypatch):
+    """--brax-evals turns brax's own evaluation on (the CLI run above leaves it off, the CPU default): the flag
+    and the test split's env reach ``ppo.train``; what brax's evaluator reports is pinned by the EvalWrapper
+    test above."""
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_train(env, config, **kw):
+        seen.update(kw, env=env)
+        raise Stop
+    monkeypatch.setattr(ppo, "train", fake_train)
+    for flag, want in (("--brax-evals", True), ("--no-brax-evals", False)):
+        with pytest.raises(Stop):
+            ppo_cli.main(TINY + [flag, "--out", str(tmp_path / flag)])
+        assert seen["run_evals"] is want and seen["num_evals"] == 1
+        assert seen["eval_env"].native.cfg.split == "test" and seen["env"].native.cfg.split == "train"
 
 
 @pytest.mark.parametrize("argv, message", [
