@@ -22,10 +22,20 @@ def _closing_states(m: mjx.Model, qpos: jax.Array, n: int, step) -> mjx.Data:
     return jax.jit(jax.vmap(one))(qpos)
 
 
+def _reset_qpos(env: env_lib.GraspEnv, key: jax.Array) -> jax.Array:
+    """``[B, nq]``: the qpos ``env.reset(key)`` starts from (its pre-grasp draw, then ``_initial_data``'s pose),
+    op by op: no compile of the env's reset program, which this module needs only for the poses."""
+    s = env.scenes[0]
+    ids = s.reset_pool[jax.random.randint(jax.random.split(key, 2)[1], (env.num_envs,), 0, s.reset_pool.shape[0])]
+    q = jnp.tile(s.template.qpos, (env.num_envs, 1)).at[:, s.idx.spread_qpos].set(s.spread[ids][:, None])
+    q = q.at[:, s.idx.object_qpos:s.idx.object_qpos + 3].set(s.obj_pos[ids])
+    return q.at[:, s.idx.object_qpos + 3:s.idx.object_qpos + 7].set(s.obj_quat[ids])
+
+
 @pytest.fixture(scope="module")
 def donut():
     env = env_lib.make_env("donut", preset="tiny", num_envs=6)
-    qpos = jax.jit(env.reset)(jax.random.PRNGKey(3)).pipeline_state[0].qpos
+    qpos = _reset_qpos(env, jax.random.PRNGKey(3))
     full = mjx.put_model(scene_lib.build("donut", scene_lib.SceneConfig(max_pairs=0)))   # every pair
     states = _closing_states(full, qpos, 40, mjx.step)   # fingers on the object: many pairs near or in contact
     return full, qpos, states
@@ -67,16 +77,15 @@ def test_bound_never_exceeds_true_distance(donut):
     assert (dist < 0).any(), "the sample should hold touching pairs"
 
 
-def test_cull_is_exact_without_overflow_and_flags_when_too_small(donut):
+def test_cull_is_exact_without_overflow(donut):
+    """A cull of 24 pairs on closings that touch: no overflow, the same states as every pair. (A cull too small
+    is flagged: test_env_physics_reports_overflow, through the same broadphase.step / overflow in the env's loop.)"""
     full, qpos, ref = donut
     cull = mjx.put_model(scene_lib.build("donut", scene_lib.SceneConfig(max_pairs=24)))
     assert mjx.make_data(cull)._impl.contact.dist.shape[0] < mjx.make_data(full)._impl.contact.dist.shape[0]
     got = _closing_states(cull, qpos, 40, broadphase.step)
     assert int(jax.vmap(lambda d: broadphase.overflow(cull, d))(got).max()) == 0
     np.testing.assert_allclose(got.qpos, ref.qpos, atol=1e-4)
-    tiny = mjx.put_model(scene_lib.build("donut", scene_lib.SceneConfig(max_pairs=2)))
-    bad = _closing_states(tiny, qpos, 40, broadphase.step)
-    assert int(jax.vmap(lambda d: broadphase.overflow(tiny, d))(bad).max()) > 0
 
 
 def test_env_physics_reports_overflow():
@@ -84,9 +93,10 @@ def test_env_physics_reports_overflow():
     assert "broadphase_overflow" in env_lib.GraspEnv.metric_names()
     small = env_lib.make_env("donut", preset="tiny", num_envs=3, scene=scene_lib.SceneConfig(max_pairs=1))
     s = small.scenes[0]
-    d = jax.jit(small.reset)(jax.random.PRNGKey(0)).pipeline_state[0]
-    physics = jax.jit(lambda d: small._physics(s, d, jnp.ones((3, 4)), jnp.zeros((3, 3)), 40))
-    _, over = physics(d)
+    # reset and physics as one program (one compile)
+    physics = jax.jit(lambda k: small._physics(s, small.reset(k).pipeline_state[0], jnp.ones((3, 4)),
+                                               jnp.zeros((3, 3)), 40))
+    _, over = physics(jax.random.PRNGKey(0))
     assert over.dtype == jnp.bool_ and bool(over.all())
 
 
