@@ -26,7 +26,6 @@ MuJoCo at the env's own solver setting (a GPU job at full size).
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import json
 import time
@@ -36,83 +35,8 @@ import mujoco
 import numpy as np
 
 from mjx_grasp import OBJECTS, env as env_lib, objects as objects_lib, pregrasps as pregrasps_lib, scene as scene_lib
-from mjx_grasp import baselines as B, contacts as contacts_lib
-
-
-def c_trial(m: mujoco.MjModel, d: mujoco.MjData, idx, pos: np.ndarray, quat: np.ndarray, spread: float,
-            steps: int, action: np.ndarray, env_cfg: env_lib.EnvConfig, substeps: int,
-            release: B.ReleaseRule | None = None, m_held: mujoco.MjModel | None = None) -> dict:
-    """One episode in C MuJoCo: the object at ``pos``/``quat`` (hand frame), ``steps`` control steps holding
-    ``action``, then the env's drop test. With ``release``, the C twin of the Kappler score's closing
-    (`baselines.ConstantTorqueRollout`): the object gets ``env.HOLD_ARMATURE`` and is put back at its start at
-    rest after every ``mj_step`` until the rule releases it. Returns the drop test's ``held`` and ``worst`` (m), ``unstable``, and with
-    ``release`` also ``release_step``, ``capped``, ``hold_drift`` and ``slip`` (m) as the MJX rollout does."""
-    a, v = idx.object_qpos, idx.object_qvel
-    m_held = held_model(m, idx) if release is not None and m_held is None else m_held
-    mujoco.mj_resetData(m, d)
-    d.qpos[idx.spread_qpos] = spread
-    d.qpos[a:a + 3] = pos
-    d.qpos[a + 3:a + 7] = quat
-    hold_pose = d.qpos[a:a + 7].copy()
-    up = np.zeros(3)
-    mujoco.mju_rotVecQuat(up, np.array([0.0, 0.0, 1.0]), np.asarray(quat, np.float64))
-    d.ctrl[:] = action
-    held = release is not None
-    if held:
-        medial_q, medial_v = B.medial_indices(m)
-        cap, settle = release.cap_steps(env_cfg.ctrl_dt, steps), release.settle_steps(env_cfg.ctrl_dt)
-    out = {"release_step": 0, "capped": False, "hold_drift": 0.0, "slip": 0.0}
-    ref_pos, since = hold_pose[:3], 0
-    bad = False
-    for t in range(steps):
-        for _ in range(substeps):
-            mujoco.mj_step(m_held if held else m, d)
-            if held:
-                d.qpos[a:a + 7] = hold_pose
-                d.qvel[v:v + 6] = 0.0
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))) or np.any(
-                np.abs(d.qvel) > env_cfg.max_speed):
-            bad = True   # the env rolls such a scene back and freezes it: it fails
-            break
-        p = d.qpos[a:a + 3].copy()      # the palm is fixed: distances in the world are those in the palm frame
-        if held:
-            out["hold_drift"] = max(out["hold_drift"], float(np.linalg.norm(p - hold_pose[:3])))
-            f = contacts_lib.link_forces_c(m, d, idx.geom_link, d.site_xmat[idx.palm_site])
-            touching = np.any(np.linalg.norm(f.reshape(3, 3, 3), axis=-1) > env_cfg.contact_threshold, axis=-1)
-            done = B.fingers_done(touching, d.qpos[medial_q], d.qvel[medial_v], (t + 1) * env_cfg.ctrl_dt, release)
-            by_fingers = bool(np.all(done)) and t + 1 < steps
-            if by_fingers or t + 1 >= cap:
-                held = False
-                out.update(release_step=t + 1, capped=not by_fingers)
-                since = 0
-                if settle == 0:
-                    ref_pos = p
-        elif release is not None:
-            since += 1
-            if since == settle:
-                ref_pos = p
-            elif since > settle:
-                out["slip"] = max(out["slip"], float(np.linalg.norm(p - ref_pos)))
-    start = d.qpos[a:a + 3].copy()
-    drop = env_cfg.drop_steps * substeps
-    worst = 0.0
-    for k in range(0 if bad else 2 * drop):
-        d.xfrc_applied[idx.object_body, :3] = (1.0 if k < drop else -1.0) * env_cfg.drop_force * up
-        mujoco.mj_step(m, d)
-        if not np.all(np.isfinite(d.qpos)):
-            bad = True
-            break
-        worst = max(worst, float(np.linalg.norm(d.qpos[a:a + 3] - start)))
-    d.xfrc_applied[:] = 0.0
-    out.update(held=not bad and worst <= env_cfg.drop_radius, worst=worst if not bad else np.inf, unstable=bad)
-    return out
-
-
-def held_model(m: mujoco.MjModel, idx) -> mujoco.MjModel:
-    """The env's model of a held object (``EnvConfig.hold_object``): its six DOFs with ``env.HOLD_ARMATURE``."""
-    m_held = copy.deepcopy(m)
-    m_held.dof_armature[idx.object_qvel:idx.object_qvel + 6] = env_lib.HOLD_ARMATURE
-    return m_held
+from mjx_grasp import baselines as B, c_episode as C
+from mjx_grasp.c_episode import c_trial, held_model  # noqa: F401  (this benchmark's C episode, re-exported)
 
 
 def episode_outcomes(name: str, cfg: scene_lib.SceneConfig, ids: np.ndarray, steps: int,
@@ -128,22 +52,14 @@ def episode_outcomes(name: str, cfg: scene_lib.SceneConfig, ids: np.ndarray, ste
 def pose_outcomes(name: str, cfg: scene_lib.SceneConfig, pos: np.ndarray, quat: np.ndarray, spread: np.ndarray,
                   steps: int, action: np.ndarray, env_cfg: env_lib.EnvConfig,
                   release: B.ReleaseRule | None = None) -> dict[str, np.ndarray]:
-    """`c_trial` of every start pose (``pos [n, 3]``, ``quat [n, 4]``, ``spread [n]``): arrays ``[n]`` by key."""
-    m = scene_lib.build(objects_lib.load(name), cfg)
-    idx = scene_lib.index(m)
-    d = mujoco.MjData(m)
-    substeps = round(env_cfg.ctrl_dt / scene_lib.resolved_timestep(name, cfg))
-    m_held = held_model(m, idx) if release is not None else None
-    rows = [c_trial(m, d, idx, pos[j], quat[j], float(spread[j]), steps, np.asarray(action, np.float64), env_cfg,
-                    substeps, release, m_held) for j in range(len(pos))]
-    return {k: np.array([r[k] for r in rows]) for k in rows[0]} if rows else {}
+    """`c_episode.c_trial` of every start pose (``pos [n, 3]``, ``quat [n, 4]``, ``spread [n]``): arrays ``[n]``."""
+    return C.run_trials(name, cfg, pos, quat, spread, steps, action, env_cfg, release)
 
 
 def score_success(res: dict[str, np.ndarray], score: str, env_cfg: env_lib.EnvConfig) -> np.ndarray:
-    """A trial's outcome under ``score`` (`baselines.physics_scores`): the drop test, and for ``kappler`` no slip."""
-    if score == "drop":
-        return res["held"]
-    return res["held"] & (res["slip"] <= env_cfg.drop_radius) & ~res["unstable"]
+    """A trial's outcome as this benchmark counts it: the drop test, and for ``kappler`` also no slip (the
+    ``+noslip`` reading of `baselines.physics_scores`)."""
+    return C.trial_success(res, score, env_cfg, no_slip=score == "kappler")
 
 
 def score_mode(a, names: list[str], env_cfg: env_lib.EnvConfig, base: scene_lib.SceneConfig) -> dict:

@@ -45,6 +45,9 @@ SCORE_ACTION: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 0.0)
 NUM_TRIALS = 31
 SCORE_THRESHOLD = 0.5
 SCORES: tuple[str, ...] = ("kappler", "drop")
+ENGINES: tuple[str, ...] = ("jax", "c")          # the env's MJX rollout, or its C MuJoCo twin (c_episode)
+# The paper's CT: one action for every object, full flexion torque on the three fingers, the spread motor off.
+PAPER_CT_ACTION: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 0.0)
 DEFAULT_SCORE = "kappler"
 # What meta["score"]["definition"] says for each score (bump the version when a definition changes).
 SCORE_DEFINITIONS: dict[str, str] = {"kappler": "kappler-freeze-v2", "drop": "drop-v1"}
@@ -323,6 +326,23 @@ def constant_torque(name: str, pset: pregrasps_lib.PregraspSet | None = None, sp
                     n=int(len(eval_ids)), success=out["success"], ids=eval_ids)
 
 
+def paper_ct(name: str, pset: pregrasps_lib.PregraspSet | None = None, split: str = "test",
+             rollout=None, max_pregrasps: int | None = None, preset: str = "paper", batch: int = 4096,
+             **overrides) -> CTResult:
+    """The paper's CT of one object: `PAPER_CT_ACTION` on ``split``, no grid search (``grid`` empty).
+
+    ``rollout``: a built `ConstantTorqueRollout` of ``pset`` or `c_episode.CRollout` (None: an MJX one)."""
+    pset = pregrasps_lib.load(name) if pset is None else pset
+    ids = first(pset.split(split), max_pregrasps)
+    if len(ids) == 0:
+        raise ValueError(f"{name}: empty {split!r} split")
+    if rollout is None:
+        rollout = ConstantTorqueRollout(name, pset, _batch_for(len(ids), batch), preset, **overrides)
+    out = rollout(ids, PAPER_CT_ACTION)
+    return CTResult(object=name, action=PAPER_CT_ACTION, grid=[], split=split, k=int(out["success"].sum()),
+                    n=int(len(ids)), success=out["success"], ids=ids)
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # Physics score
 # ----------------------------------------------------------------------------------------------------------------
@@ -370,17 +390,22 @@ def physics_scores(name: str, pset: pregrasps_lib.PregraspSet | None = None, ids
                    num_trials: int = NUM_TRIALS, preset: str = "paper", batch: int = 4096, seed: int = 0,
                    back_off: bool = True, action: Sequence[float] = SCORE_ACTION, obj=None,
                    score: str = DEFAULT_SCORE, release: ReleaseRule = ReleaseRule(), no_slip: bool = False,
-                   verbose: bool = False, **overrides) -> tuple[np.ndarray, dict]:
+                   engine: str = "jax", workers: int = 1, verbose: bool = False,
+                   **overrides) -> tuple[np.ndarray, dict]:
     """Physics scores ``[len(ids)]`` (fractions of ``num_trials`` noisy trials held) of pre-grasps ``ids``.
 
     ``score``: one of ``SCORES`` (module doc); ``release`` is Kappler's rule and ``no_slip`` also requires (a) no
-    slip after the release besides (b) the drop test (``score="kappler"`` only).
+    slip after the release besides (b) the drop test (``score="kappler"`` only). ``engine``: one of ``ENGINES``,
+    the env's MJX rollout (``"jax"``; ``batch`` scenes a chunk) or its C MuJoCo twin (``"c"``,
+    `mjx_grasp.c_episode`; ``workers`` processes), on the same noisy trials.
     Returns ``(scores, info)``; ``info`` says how they were computed (stored with the scores as ``meta["score"]``).
     """
     if score not in SCORES:
         raise ValueError(f"unknown score {score!r}: expected one of {SCORES}")
     if no_slip and score != "kappler":
         raise ValueError("no_slip is a criterion of the kappler score only")
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}: expected one of {ENGINES}")
     t0 = time.perf_counter()
     pset = pregrasps_lib.load(name) if pset is None else pset
     obj = objects_lib.load(name) if obj is None else obj
@@ -390,8 +415,16 @@ def physics_scores(name: str, pset: pregrasps_lib.PregraspSet | None = None, ids
                                         cfg.noise_max_angle, back_off)
     t1 = time.perf_counter()
     kappler = score == "kappler"
-    rollout = ConstantTorqueRollout(name, trials, _batch_for(len(trials), batch), preset,
-                                    release=release if kappler else None, **overrides)
+    if engine == "c":
+        from mjx_grasp import c_episode   # imports this module: not at the top
+
+        rollout = c_episode.CRollout(name, trials, preset, release=release if kappler else None, workers=workers,
+                                     verbose=verbose, **overrides)
+        engine_info = rollout.settings()
+    else:
+        rollout = ConstantTorqueRollout(name, trials, _batch_for(len(trials), batch), preset,
+                                        release=release if kappler else None, **overrides)
+        engine_info = {"engine": "mjx"}
     out = rollout(np.arange(len(trials)), action)
     held_b = out["success"]
     per = lambda x: np.asarray(x, np.float64).reshape(len(ids), num_trials).mean(axis=1)
@@ -401,7 +434,7 @@ def physics_scores(name: str, pset: pregrasps_lib.PregraspSet | None = None, ids
         "episode_steps": cfg.episode_steps, "drop_duration": cfg.drop_duration, "drop_radius": cfg.drop_radius,
         "drop_force": cfg.drop_force, "action": list(action), "seed": seed, "back_off": back_off,
         "noise_pos_radius": cfg.noise_pos_radius, "noise_max_angle": cfg.noise_max_angle,
-        "impl": cfg.impl,
+        **({"impl": cfg.impl} if engine == "jax" else {}), **engine_info,
         "success": (f"held still until the fingers were done, then {'no slip and ' if no_slip else ''}the drop "
                     "test passed (mjx_grasp.baselines module doc)" if kappler
                     else "drop test passed after closing (mjx_grasp.baselines module doc)"),

@@ -6,7 +6,12 @@ files (their content hash recomputed, ``meta["score"]`` the settings); without i
 ``--merge`` keeps the other objects' rows already in ``--out``, so that a full pass can run object by object.
 ``--score kappler|drop`` picks the score's definition (``mjx_grasp.baselines`` module doc; default ``kappler``
 when computing); every row and the caption name the score its P>0.5 column used.
-The full pass is for a GPU; a CPU-sized run: ``--preset short --max-pregrasps 8 --num-trials 2 --batch 16``.
+``--engine c`` runs the same episodes in C MuJoCo on the CPU (`mjx_grasp.c_episode`; ``--workers`` processes)
+instead of the env's MJX rollout, for the scores and for CT; ``--ct-paper`` evaluates the paper's one CT action
+(full flexion torque, spread motor off) on ``--split`` instead of choosing one from the grid on the train split.
+The full MJX pass is for a GPU; a CPU-sized run: ``--preset short --max-pregrasps 8 --num-trials 2 --batch 16``;
+the full C MuJoCo pass of one object's test split: ``--compute-scores --score-split test --engine c --workers 2
+--ct-paper`` (docs/assets.md, "Physics scores and the CT baseline", has the cost).
 """
 
 from __future__ import annotations
@@ -26,8 +31,9 @@ import numpy as np
 from mjx_grasp import env as env_lib
 from mjx_grasp import objects as objects_lib
 from mjx_grasp import pregrasps as pregrasps_lib
-from mjx_grasp.baselines import (DEFAULT_SCORE, NUM_TRIALS, PAPER_TABLE2, SCORES, ReleaseRule, constant_torque,
-                                 first, p_above, score_and_store, score_kind, stored_part_scores, wilson_interval)
+from mjx_grasp.baselines import (DEFAULT_SCORE, ENGINES, NUM_TRIALS, PAPER_TABLE2, SCORES, ReleaseRule,
+                                 constant_torque, first, p_above, paper_ct, score_and_store, score_kind,
+                                 stored_part_scores, wilson_interval)
 from mjx_grasp.io import write_text
 
 
@@ -69,7 +75,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--max-pregrasps", type=int, default=None,
                     help="use only the first K pre-grasps of each split (CPU-sized runs)")
     ap.add_argument("--batch", type=int, default=4096, help="most scenes in one jitted rollout")
-    ap.add_argument("--impl", default="jax", choices=("jax", "warp"), help="physics (docs/physics.md)")
+    ap.add_argument("--impl", default="jax", choices=("jax", "warp"), help="MJX physics (docs/physics.md)")
+    ap.add_argument("--engine", default="jax", choices=ENGINES,
+                    help="jax: the env's MJX rollout (default); c: its C MuJoCo twin on the CPU (mjx_grasp.c_episode)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="--engine c: processes (one C MuJoCo thread each; the result does not depend on it; "
+                         "default 1)")
+    ap.add_argument("--ct-paper", action="store_true",
+                    help="CT: the paper's one action (full flexion, spread off) on --split, no grid search")
     ap.add_argument("--seed", type=int, default=0, help="seed of the score's pose noise")
     ap.add_argument("--pregrasp-dir", default=None, help="pre-grasp files (default assets/pregrasps)")
     ap.add_argument("--out", default="results/baselines", help="folder for table.md, baselines.csv/json")
@@ -85,6 +98,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.release_cap <= 0:
         ap.error(f"--release-cap must be > 0 s, got {args.release_cap}")
     score = args.score or DEFAULT_SCORE
+    if args.engine == "c" and args.impl != "jax":
+        ap.error(f"--engine c runs C MuJoCo: --impl {args.impl} is an MJX option")
+    if args.workers is not None and args.engine != "c":
+        ap.error("--workers is for --engine c (the MJX rollout batches with --batch)")
+    workers = 1 if args.workers is None else args.workers
+    if workers < 1:
+        ap.error(f"--workers must be >= 1, got {workers}")
+    if args.ct_paper and args.skip_ct:
+        ap.error("--ct-paper and --skip-ct contradict each other")
     if args.no_slip and (score != "kappler" or not args.compute_scores):
         ap.error("--no-slip is a criterion of the kappler score being computed: use it with --compute-scores "
                  "and --score kappler")
@@ -117,8 +139,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             pset = score_and_store(name, ids, args.pregrasp_dir, num_trials=args.num_trials, preset=args.preset,
                                    batch=args.batch, seed=args.seed, back_off=not args.no_guarded_approach,
                                    score=score, release=ReleaseRule(cap=args.release_cap), no_slip=args.no_slip,
-                                   verbose=True,
-                                   **overrides)
+                                   engine=args.engine, workers=workers, verbose=True, **overrides)
         rep_ids = first(pset.split(args.split), args.max_pregrasps)
         pk, pn, missing = p_above(pset, rep_ids)
         if missing:
@@ -127,6 +148,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         row = {"object": name, "split": args.split, "preset": args.preset,
                "episode_steps": env_lib.make_config(args.preset, **overrides).episode_steps,
                "num_trials": pset.meta.get("score", {}).get("num_trials", ""), "score": score_kind(pset),
+               "score_engine": (pset.meta.get("score") or {}).get("engine", "mjx" if score_kind(pset) != "none"
+                                                                   else ""),
                "p05_k": pk, "p05_n": pn, "p05_missing": missing, "p05_paper": PAPER_TABLE2[name][0],
                "ct_paper": PAPER_TABLE2[name][1]}
         if pn:
@@ -137,13 +160,28 @@ def main(argv: Sequence[str] | None = None) -> int:
             row.update(p05_drop_only_k=bk, p05_drop_only_n=bn)
             print(f"  P>0.5 {_pct(pk, pn)}; counting the drop test alone (no slip check): {_pct(bk, bn)}", flush=True)
         if not args.skip_ct:
-            ct = constant_torque(name, pset, args.split, args.preset, batch=args.batch,
-                                 max_pregrasps=args.max_pregrasps, verbose=True, **overrides)
+            t_ct = time.perf_counter()
+            rollout = None
+            if args.engine == "c":
+                from mjx_grasp import c_episode   # C MuJoCo only where asked for
+
+                rollout = c_episode.CRollout(name, pset, args.preset, workers=workers, **overrides)
+            if args.ct_paper:
+                ct = paper_ct(name, pset, args.split, rollout, args.max_pregrasps, args.preset, args.batch,
+                              **overrides)
+            else:
+                ct = constant_torque(name, pset, args.split, args.preset, batch=args.batch,
+                                     max_pregrasps=args.max_pregrasps, rollout=rollout, verbose=True, **overrides)
             lo, hi = wilson_interval(ct.k, ct.n)
-            best = next(g for g in ct.grid if tuple(g["action"]) == ct.action)
             row.update(ct_k=ct.k, ct_n=ct.n, ct_pct=100 * ct.rate, ct_lo=100 * lo, ct_hi=100 * hi,
-                       ct_flex=ct.action[0], ct_spread=ct.action[3],
-                       ct_train_pct=100 * best["train_k"] / best["train_n"], ct_grid=ct.grid)
+                       ct_flex=ct.action[0], ct_spread=ct.action[3], ct_grid=ct.grid,
+                       ct_choice="paper" if args.ct_paper else "grid on train",
+                       ct_engine=rollout.settings()["engine"] if rollout is not None else "mjx",
+                       ct_seconds=round(time.perf_counter() - t_ct, 1))
+            if ct.grid:
+                best = next(g for g in ct.grid if tuple(g["action"]) == ct.action)
+                row["ct_train_pct"] = 100 * best["train_k"] / best["train_n"]
+            print(f"  CT ({row['ct_choice']}, {row['ct_engine']}): {_pct(ct.k, ct.n)}", flush=True)
         row["seconds"] = round(time.perf_counter() - t0, 1)
         rows.append(row)
         print(f"  done in {row['seconds']} s", flush=True)
@@ -156,11 +194,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows = [r for r in old if r["object"] not in names] + rows
         rows.sort(key=lambda r: objects_lib.OBJECTS.index(r["object"]))
     settings = {(r["split"], r["preset"], r["episode_steps"], r["num_trials"], r.get("max_pregrasps"),
-                 r.get("score", "unknown")) for r in rows}
+                 r.get("score", "unknown"), r.get("score_engine"), r.get("ct_engine"), r.get("ct_choice"))
+                for r in rows}
     if len(settings) == 1:
-        caption = (f"Baselines on the {args.split} split, preset {args.preset!r} (episode {rows[0]['episode_steps']} "
-                   f"steps), physics score {rows[0].get('score', 'unknown')!r} from {rows[0]['num_trials'] or '?'} "
-                   f"trials"
+        r0 = rows[0]
+        caption = (f"Baselines on the {args.split} split, preset {args.preset!r} (episode {r0['episode_steps']} "
+                   f"steps), physics score {r0.get('score', 'unknown')!r} from {r0['num_trials'] or '?'} "
+                   f"trials" + (f" ({r0['score_engine']})" if r0.get("score_engine") else "")
+                   + (f", CT {r0['ct_choice']} ({r0['ct_engine']})" if "ct_k" in r0 else "")
                    + (f", first {args.max_pregrasps} pre-grasps per split" if args.max_pregrasps else ""))
     else:
         caption = "Baselines (rows of different settings, see baselines.csv)"
@@ -173,7 +214,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for r in rows:
         ct = _pct(r["ct_k"], r["ct_n"]) if "ct_k" in r else "skipped"
         act = f"({r['ct_flex']:g}, {r['ct_spread']:g})" if "ct_k" in r else ""
-        tr = f"{r['ct_train_pct']:.1f}" if "ct_k" in r else ""
+        tr = f"{r['ct_train_pct']:.1f}" if "ct_train_pct" in r else ""
         lines.append(f"| {r['object']} | {_pct(r['p05_k'], r['p05_n'])} | {r.get('score', 'unknown')} | "
                      f"{r['p05_paper']:.1f} | {ct} | "
                      f"{r['ct_paper']:.1f} | {act} | {tr} |")
@@ -182,9 +223,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(table)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "table.md", table + "\n")
-    cols = ["object", "split", "preset", "episode_steps", "score", "num_trials", "max_pregrasps", "p05_k", "p05_n", "p05_missing", "p05_pct",
+    cols = ["object", "split", "preset", "episode_steps", "score", "score_engine", "num_trials", "max_pregrasps", "p05_k", "p05_n", "p05_missing", "p05_pct",
             "p05_lo", "p05_hi", "p05_drop_only_k", "p05_drop_only_n", "p05_paper", "ct_k", "ct_n", "ct_pct", "ct_lo", "ct_hi", "ct_paper", "ct_flex",
-            "ct_spread", "ct_train_pct", "seconds"]
+            "ct_spread", "ct_train_pct", "ct_choice", "ct_engine", "seconds"]
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
     w.writeheader()
