@@ -64,37 +64,42 @@ def c_trial(m: mujoco.MjModel, d: mujoco.MjData, idx: scene_lib.SceneIndex, pos:
         medial_q, medial_v = B.medial_indices(m)
         cap, settle = release.cap_steps(env_cfg.ctrl_dt, steps), release.settle_steps(env_cfg.ctrl_dt)
     out = {"release_step": 0, "capped": False, "hold_drift": 0.0, "slip": 0.0}
-    ref_pos, since = hold_pose[:3], 0
-    bad = False
-    for t in range(steps):
+    ref_pos = hold_pose[:3]
+    bad, t = False, 0
+    while held and t < steps:                 # the held closing, control step by control step
         for _ in range(substeps):
-            mujoco.mj_step(m_held if held else m, d)
-            if held:
-                d.qpos[a:a + 7] = hold_pose
-                d.qvel[v:v + 6] = 0.0
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))) or np.any(
-                np.abs(d.qvel) > env_cfg.max_speed):
+            mujoco.mj_step(m_held, d)
+            d.qpos[a:a + 7] = hold_pose
+            d.qvel[v:v + 6] = 0.0
+        t += 1
+        if _unstable(d.qpos, d.qvel, env_cfg.max_speed):
             bad = True   # the env rolls such a scene back and freezes it: it fails
             break
         p = d.qpos[a:a + 3].copy()      # the palm is fixed: distances in the world are those in the palm frame
-        if held:
-            out["hold_drift"] = max(out["hold_drift"], float(np.linalg.norm(p - hold_pose[:3])))
-            f = contacts_lib.link_forces_c(m, d, idx.geom_link, d.site_xmat[idx.palm_site])
-            touching = np.any(np.linalg.norm(f.reshape(3, 3, 3), axis=-1) > env_cfg.contact_threshold, axis=-1)
-            done = B.fingers_done(touching, d.qpos[medial_q], d.qvel[medial_v], (t + 1) * env_cfg.ctrl_dt, release)
-            by_fingers = bool(np.all(done)) and t + 1 < steps
-            if by_fingers or t + 1 >= cap:
-                held = False
-                out.update(release_step=t + 1, capped=not by_fingers)
-                since = 0
-                if settle == 0:
-                    ref_pos = p
-        elif release is not None:
-            since += 1
-            if since == settle:
-                ref_pos = p
-            elif since > settle:
-                out["slip"] = max(out["slip"], float(np.linalg.norm(p - ref_pos)))
+        out["hold_drift"] = max(out["hold_drift"], float(np.linalg.norm(p - hold_pose[:3])))
+        f = contacts_lib.link_forces_c(m, d, idx.geom_link, d.site_xmat[idx.palm_site])
+        touching = np.any(np.linalg.norm(f.reshape(3, 3, 3), axis=-1) > env_cfg.contact_threshold, axis=-1)
+        done = B.fingers_done(touching, d.qpos[medial_q], d.qvel[medial_v], t * env_cfg.ctrl_dt, release)
+        by_fingers = bool(np.all(done)) and t < steps
+        if by_fingers or t >= cap:
+            held = False
+            out.update(release_step=t, capped=not by_fingers)
+            ref_pos = p
+    if not bad and t < steps:                 # the free rest of the episode in one C rollout
+        qpos, qvel = _free_steps(m, d, (steps - t) * substeps)
+        qpos, qvel = qpos[substeps - 1::substeps], qvel[substeps - 1::substeps]    # at the control steps' ends
+        unstable = (~np.all(np.isfinite(qpos), axis=1) | ~np.all(np.isfinite(qvel), axis=1)
+                    | np.any(np.abs(qvel) > env_cfg.max_speed, axis=1))
+        n_ok = int(np.argmax(unstable)) if unstable.any() else len(unstable)
+        bad = n_ok < len(unstable)
+        if release is not None and n_ok:
+            since = np.arange(1, n_ok + 1)        # control steps since the release
+            p = qpos[:n_ok, a:a + 3]
+            if settle > 0 and settle <= n_ok:
+                ref_pos = p[settle - 1]
+            after = since > settle
+            if after.any():
+                out["slip"] = float(np.max(np.linalg.norm(p[after] - ref_pos, axis=-1)))
     start = d.qpos[a:a + 3].copy()
     drop = env_cfg.drop_steps * substeps
     worst = 0.0
@@ -108,6 +113,28 @@ def c_trial(m: mujoco.MjModel, d: mujoco.MjData, idx: scene_lib.SceneIndex, pos:
     d.xfrc_applied[:] = 0.0
     out.update(held=not bad and worst <= env_cfg.drop_radius, worst=worst if not bad else np.inf, unstable=bad)
     return out
+
+
+def _unstable(qpos: np.ndarray, qvel: np.ndarray, max_speed: float) -> bool:
+    return not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))) or bool(np.any(np.abs(qvel) > max_speed))
+
+
+_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+def _free_steps(m: mujoco.MjModel, d: mujoco.MjData, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` physics steps of ``d`` in one `mujoco.rollout` call (the same ``mj_step`` sequence as a loop, warm start
+    and controls included, without Python between the steps); ``d`` ends at the last state. Returns ``qpos [n, nq]``
+    and ``qvel [n, nv]`` after each step."""
+    from mujoco import rollout
+
+    state = np.empty(mujoco.mj_stateSize(m, _STATE))
+    mujoco.mj_getState(m, d, state, _STATE)
+    traj, _ = rollout.rollout(m, d, state[None], np.asarray(d.ctrl, np.float64)[None, None], nstep=n,
+                              initial_warmstart=np.asarray(d.qacc_warmstart)[None])
+    traj = traj[0]
+    mujoco.mj_setState(m, d, traj[-1], _STATE)
+    return traj[:, 1:1 + m.nq], traj[:, 1 + m.nq:1 + m.nq + m.nv]
 
 
 # ----------------------------------------------------------------------------------------------------------------
