@@ -1,6 +1,6 @@
 """Tests of mjx_grasp.baselines: Wilson intervals, the CT grid search, the physics score.
 
-Two compiled rollout shapes serve the whole module, both donut (the cheapest object to compile), 8 scenes, the
+Two compiled rollout shapes serve the whole module (the C MuJoCo engine's tests compile nothing), both donut (the cheapest object to compile), 8 scenes, the
 ``tiny`` preset with a 0.2 s closing phase (``EPISODE``): the free-object one (CT and the ``drop`` score) and
 the held-object one (the ``kappler`` score, always under ``RULE``). Every rollout here pads its pre-grasp table
 to the same size, so later rollouts hit the persistent compilation cache of the first (docs/paper.md, "Fast
@@ -163,22 +163,92 @@ def test_kappler_hold_then_release(held_trials):
 
 @pytest.mark.slow
 def test_kappler_c_twin_agrees(held_trials, hold_and_miss):
-    """benchmarks/solver_fidelity.py's C MuJoCo twin of the held closing: same outcomes, same release (+-1 step)."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import solver_fidelity as SF
-
-    from mjx_grasp import env as env_lib, scene as scene_lib
+    """The C MuJoCo twin of the held closing (`c_episode`, also benchmarks/solver_fidelity.py's): same outcomes,
+    same release (+-1 step)."""
+    from mjx_grasp import c_episode as C, env as env_lib
 
     cfg = env_lib.make_config("tiny", **EPISODE)
     pos, quat = hold_and_miss.object_pose_in_hand()
-    c = SF.pose_outcomes("donut", scene_lib.SceneConfig(), pos, quat, hold_and_miss.spread, EPISODE["episode_steps"],
-                         np.array(B.SCORE_ACTION), cfg, RULE)
-    np.testing.assert_array_equal(SF.score_success(c, "kappler", cfg), held_trials["success"])
+    c = C.run_trials("donut", cfg.scene, pos, quat, hold_and_miss.spread, EPISODE["episode_steps"], B.SCORE_ACTION,
+                     cfg, RULE)
+    np.testing.assert_array_equal(C.trial_success(c, "kappler", cfg), held_trials["success"])
     assert np.all(np.abs(c["release_step"] - held_trials["release_step"]) <= 1), (c, held_trials)
     np.testing.assert_array_equal(c["capped"], held_trials["capped"])
+
+
+@pytest.mark.slow
+def test_c_engine_scores_agree_with_mjx(scores, hold_and_miss, donut):
+    """``engine="c"``: the same noisy trials in C MuJoCo give the MJX rollout's scores, and say how they were made."""
+    import mujoco
+
+    s_mjx, info_mjx = scores
+    s, info = B.physics_scores("donut", hold_and_miss, num_trials=4, preset="tiny", obj=donut, release=RULE,
+                               engine="c", **EPISODE)
+    np.testing.assert_allclose(s, s_mjx, atol=0.25 + 1e-9)     # at most one of the 4 trials flips
+    assert s[0] >= 0.5 and s[1] == 0.0
+    assert info["engine"] == "c-mujoco" and info_mjx["engine"] == "mjx" and "impl" not in info
+    assert info["mujoco"] == mujoco.__version__ and info["timestep"] == 0.005 and info["substeps"] == 2
+    assert (info["solver"], info["solver_iterations"], info["ls_iterations"]) == ("Newton", 2, 4)
+    assert info["definition"] == info_mjx["definition"] and info["release"] == info_mjx["release"]
+    assert info["capped_fraction"] == info_mjx["capped_fraction"] and info["max_hold_drift"] == 0.0
+
+
+@pytest.mark.slow
+def test_c_trials_do_not_depend_on_workers(hold_and_miss, donut):
+    """Every C trial starts from a reset: 1 process or 2 (spawned, one trial a chunk) give the same bits; most of
+    the test's time is the two workers importing mjx_grasp."""
+    from mjx_grasp import c_episode as C, env as env_lib
+
+    cfg = env_lib.make_config("tiny", episode_steps=10)
+    trials, _ = B.perturbed_pregrasps(donut, hold_and_miss, np.array([0, 1]), num_trials=2, back_off=False)
+    pos, quat = trials.object_pose_in_hand()
+    args = ("donut", cfg.scene, pos, quat, trials.spread, 10, B.SCORE_ACTION, cfg, RULE)
+    one = C.run_trials(*args, workers=1)
+    two = C.run_trials(*args, workers=2, chunk=1)
+    reversed_ = C.run_trials("donut", cfg.scene, pos[::-1], quat[::-1], trials.spread[::-1], 10, B.SCORE_ACTION,
+                             cfg, RULE)
+    assert set(one) == set(two) and len(one["held"]) == 4
+    for k in one:
+        np.testing.assert_array_equal(one[k], two[k], err_msg=k)
+        np.testing.assert_array_equal(one[k], reversed_[k][::-1], err_msg=k)
+    with pytest.raises(ValueError, match="workers"):
+        C.run_trials(*args, workers=0)
+
+
+def test_cli_c_engine(tmp_path):
+    """``--engine c``: scores stored like the MJX ones with the engine in meta, the paper's CT in C MuJoCo, both in
+    the record (a 0.1 s episode, 2 pre-grasps, 2 trials: no MJX compile)."""
+    import json
+
+    from mjx_grasp import baselines_cli
+
+    P.save(P.load("donut"), tmp_path)
+    out = tmp_path / "out"
+    assert baselines_cli.main(["--objects", "donut", "--compute-scores", "--score-split", "test", "--engine", "c",
+                               "--workers", "1", "--preset", "tiny", "--episode-steps", "10", "--num-trials", "2",
+                               "--max-pregrasps", "2", "--ct-paper", "--pregrasp-dir", str(tmp_path),
+                               "--out", str(out), "--jax-cache", ""]) == 0
+    back = P.load("donut", tmp_path)
+    test = back.split("test")
+    assert np.all(np.isfinite(back.score[test[:2]])) and np.sum(np.isfinite(back.score)) == 2
+    meta = back.meta["score"]
+    assert meta["engine"] == "c-mujoco" and meta["num_trials"] == 2 and meta["episode_steps"] == 10
+    assert meta["scored_ids"] == [int(i) for i in test[:2]] and B.score_kind(back) == "kappler"
+    row, = json.loads((out / "baselines.json").read_text())["rows"]
+    assert row["score_engine"] == "c-mujoco" and row["ct_engine"] == "c-mujoco" and row["ct_choice"] == "paper"
+    assert row["ct_n"] == 2 and row["ct_grid"] == [] and (row["ct_flex"], row["ct_spread"]) == (1.0, 0.0)
+    assert "c-mujoco" in (out / "table.md").read_text()
+
+
+@pytest.mark.parametrize("flags", [["--engine", "c", "--impl", "warp"], ["--workers", "2"],
+                                   ["--engine", "c", "--workers", "0"], ["--ct-paper", "--skip-ct"]])
+def test_cli_bad_engine_flags(flags, capsys):
+    from mjx_grasp import baselines_cli
+
+    with pytest.raises(SystemExit) as e:
+        baselines_cli.main(["--objects", "donut", "--jax-cache", "", *flags])
+    assert e.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith("python -m mjx_grasp.baselines: error:")
 
 
 @pytest.mark.slow
