@@ -187,8 +187,8 @@ def save(pset: PregraspSet, asset_dir: str | os.PathLike | None = None) -> Path:
 
 
 def restore_hint(name: str, asset_dir: str | os.PathLike | None = None) -> str:
-    """How to get a damaged or outdated pre-grasp file back. A shipped file may carry physics scores from a GPU
-    pass (``meta["score"]``), which regenerating alone would drop: restore it from git, or regenerate *and*
+    """How to get a damaged or outdated pre-grasp file back. A shipped file may carry physics scores from a long
+    scoring pass (``meta["score"]``), which regenerating alone would drop: restore it from git, or regenerate *and*
     re-score."""
     from mjx_grasp.objects import OBJECTS
 
@@ -196,12 +196,14 @@ def restore_hint(name: str, asset_dir: str | os.PathLike | None = None) -> str:
         return "regenerate them from the mesh: `python -m train.trpo --mesh MESH` (a new --out)"
     score = (f"python -m mjx_grasp.baselines --objects {name} --compute-scores --score-split test --skip-ct"
              + ("" if asset_dir is None else f" --pregrasp-dir {asset_dir}"))
+    hours = ("a GPU pass, or add `--engine c --workers 2` for C MuJoCo on the CPU: about 15 min an object on 2 "
+             "shared cores, the tape about twice that")
     regen = f"python -m mjx_grasp.pregrasps --objects {name}" + ("" if asset_dir is None else f" --out {asset_dir}")
     if asset_dir is None or Path(asset_dir).resolve() == DEFAULT_ASSET_DIR.resolve():
         rel = path_of(name).relative_to(DEFAULT_ASSET_DIR.parents[1])
-        return (f"restore the shipped file with `git checkout -- {rel}` (any physics scores in it took a GPU pass "
-                f"to compute), or regenerate and re-score it: `{regen}`, then `{score}` (the scores need a GPU)")
-    return f"regenerate and re-score it: `{regen}`, then `{score}` (the scores need a GPU)"
+        return (f"restore the shipped file with `git checkout -- {rel}` (any physics scores in it took a long pass "
+                f"to compute), or regenerate and re-score it: `{regen}`, then `{score}` ({hours})")
+    return f"regenerate and re-score it: `{regen}`, then `{score}` ({hours})"
 
 
 def load(name: str, asset_dir: str | os.PathLike | None = None) -> PregraspSet:

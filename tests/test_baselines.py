@@ -222,7 +222,10 @@ def test_cli_c_engine(tmp_path):
 
     from mjx_grasp import baselines_cli
 
-    P.save(P.load("donut"), tmp_path)
+    stored = P.load("donut")
+    unscored = stored.with_scores(np.full(len(stored), np.nan))
+    unscored.meta.pop("score", None)
+    P.save(unscored, tmp_path)
     out = tmp_path / "out"
     assert baselines_cli.main(["--objects", "donut", "--compute-scores", "--score-split", "test", "--engine", "c",
                                "--workers", "1", "--preset", "tiny", "--episode-steps", "10", "--num-trials", "2",
