@@ -148,6 +148,9 @@ def _scene(name: str, cfg: scene_lib.SceneConfig):
     key = (name, cfg)
     if key not in _SCENES:
         m = scene_lib.build(objects_lib.load(name), cfg)
+        # MJX has no auto-reset: a blown-up scene stays non-finite, and the instability rule below fails it. C
+        # MuJoCo's default would reset the data to the model's rest pose instead and carry on from there.
+        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
         idx = scene_lib.index(m)
         _SCENES[key] = (m, held_model(m, idx), mujoco.MjData(m), idx)
     return _SCENES[key]
