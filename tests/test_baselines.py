@@ -215,6 +215,26 @@ def test_c_trials_do_not_depend_on_workers(hold_and_miss, donut):
         C.run_trials(*args, workers=0)
 
 
+def test_c_blow_up_fails(hold_and_miss):
+    """A scene that blows up (here: a 0.5 s physics step) fails as in the env; C MuJoCo's auto-reset, which would
+    carry on from the rest pose, is off."""
+    import copy
+
+    import mujoco
+
+    from mjx_grasp import c_episode as C, env as env_lib
+
+    cfg = env_lib.make_config("tiny")
+    m, _, _, idx = C._scene("donut", cfg.scene)
+    assert m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_AUTORESET
+    m = copy.deepcopy(m)
+    m.opt.timestep = 0.5
+    pos, quat = hold_and_miss.object_pose_in_hand()
+    for rule in (None, RULE):
+        r = C.c_trial(m, mujoco.MjData(m), idx, pos[0], quat[0], 0.0, 20, np.array(B.SCORE_ACTION), cfg, 2, rule)
+        assert r["unstable"] and not r["held"] and r["worst"] == np.inf, r
+
+
 def test_cli_c_engine(tmp_path):
     """``--engine c``: scores stored like the MJX ones with the engine in meta, the paper's CT in C MuJoCo, both in
     the record (a 0.1 s episode, 2 pre-grasps, 2 trials: no MJX compile)."""
