@@ -53,9 +53,12 @@ VALIDATED_MAX_PAIRS: dict[str, int] = {"donut": 32, "tape": 48}
 
 
 # Physics step (s) of the objects where a step above 2 ms was measured to keep the outcomes (docs/physics.md, "The
-# physics step"; results/fidelity/substeps_test_T1000.md). The tape is not here: it keeps 2 ms.
+# physics step"; results/fidelity/substeps_test_T1000.md, rerun on the issue-21 objects and sets): 5 ms for four
+# objects, 2.5 ms for the tape (its 3.33 and 5 ms flip more outcomes than the 2/4 solver does). Any other object
+# keeps 2 ms.
 DEFAULT_TIMESTEP = 0.002
-VALIDATED_TIMESTEP: dict[str, float] = {"donut": 0.005, "bottle": 0.005, "hammer": 0.005, "drill": 0.005}
+VALIDATED_TIMESTEP: dict[str, float] = {"donut": 0.005, "bottle": 0.005, "hammer": 0.005, "drill": 0.005,
+                                        "tape": 0.0025}
 
 
 def resolved_timestep(name: str, cfg: SceneConfig) -> float:
