@@ -9,6 +9,7 @@
 #   bash benchmarks/gpu_session.sh trainspeed [ENVS] [ITERS]     # issue 7: a paper-preset iteration's split
 #   bash benchmarks/gpu_session.sh physics       # issue 17: MJX-JAX, every object, + warp drill/tape, same card
 #   bash benchmarks/gpu_session.sh learner [BUDGET_S]   # issue 18: learner variants (VARIANTS), paper preset, warp
+#   LIMIT=280 bash benchmarks/gpu_session.sh small   # issues 23, 21: adapter cost, the tape's cull
 #   bash benchmarks/gpu_session.sh ppo            # issue 23: brax PPO vs TRPO (BUDGET_S each), adapter cost
 #   bash benchmarks/gpu_session.sh warptrain [ENVS]  # issue 17: 100-iteration paper-preset drill run on warp
 #   bash benchmarks/gpu_session.sh cull          # issue 7: the tight broad phase on tape + donut (K=32: another K), profile
@@ -106,6 +107,15 @@ physics)
     --impls jax --batch-sizes 65536 --steps 20 --repeats 2 --no-c --out $OUT/throughput_jax.json 2>&1 | w throughput_jax.log
   timeout $((${LIMIT:-560} - SECONDS)) python3 benchmarks/throughput.py --objects drill tape --impls warp \
     --batch-sizes 65536 --steps 20 --repeats 2 --no-c --out $OUT/throughput_warp.json 2>&1 | w throughput_warp.log
+  ;;
+small)
+  # Least device time (issues 23 and 21): the brax adapter's throughput against the native env, then the tape's
+  # cull (K = 48) against every pair on the rebuilt tape (paper episode, all test pre-grasps), until LIMIT s.
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
+  timeout $((${LIMIT:-280} * 2 / 5 - SECONDS)) python3 benchmarks/adapter_throughput.py --objects drill --batch-sizes 4096 \
+    --steps 20 --repeats 2 --episode-preset short --out $OUT/adapter_throughput.json 2>&1 | w adapter_throughput.log
+  timeout $((${LIMIT:-280} - SECONDS)) python3 benchmarks/cull_fidelity.py --objects tape --max-pairs 48 --preset paper \
+    --torques 1 --jitter 1e-6 --out $OUT/cull_tape_test_paper.json 2>&1 | w cull_tape.log
   ;;
 ppo)
   # Issue 23: brax's PPO on the adapter against our TRPO, drill, paper episode, the same training seconds each
