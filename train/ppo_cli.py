@@ -23,11 +23,24 @@ from pathlib import Path
 import jax
 from typing import Any
 
+
+@dataclasses.dataclass(frozen=True)
+class DeviceDefaults:
+    """What a flag left out means on one kind of device (a named preset, as train.config's CPU_DEMO / GPU_PAPER)."""
+
+    preset: str          # env preset (mjx_grasp.env.PRESETS)
+    ppo_preset: str      # train.ppo.PRESETS
+    num_timesteps: int   # env steps to train
+    num_evals: int       # brax's callbacks: epochs + 1
+    eval_max: int        # first N test pre-grasps evaluated; 0: all
+    brax_evals: bool     # brax's own evaluation after every epoch
+
+
 # CPU: a demo sized for 2 shared cores (compile dominates); GPU: paper-sized (the paper preset's 10 s episode).
-CPU_DEFAULTS = {"preset": "short", "ppo_preset": "cpu", "num_timesteps": 4800, "num_evals": 2, "eval_max": 16,
-                "brax_evals": False}
-GPU_DEFAULTS = {"preset": "paper", "ppo_preset": "playground", "num_timesteps": 100_000_000, "num_evals": 10,
-                "eval_max": 0, "brax_evals": True}
+CPU_DEMO = DeviceDefaults(preset="short", ppo_preset="cpu", num_timesteps=4800, num_evals=2, eval_max=16,
+                          brax_evals=False)
+GPU_PAPER = DeviceDefaults(preset="paper", ppo_preset="playground", num_timesteps=100_000_000, num_evals=10,
+                           eval_max=0, brax_evals=True)
 # Flags that override one PPOConfig field each (flag dest -> field).
 PPO_FLAGS = {"num_envs": "num_envs", "batch_size": "batch_size", "num_minibatches": "num_minibatches",
              "unroll_length": "unroll_length", "updates_per_batch": "num_updates_per_batch",
@@ -74,7 +87,7 @@ def _fail(message: str) -> None:
 
 
 def _both(key: str) -> str:
-    return f"CPU {CPU_DEFAULTS[key]}, GPU {GPU_DEFAULTS[key]}"
+    return f"CPU {getattr(CPU_DEMO, key)}, GPU {getattr(GPU_PAPER, key)}"
 
 
 def parser() -> argparse.ArgumentParser:
@@ -120,8 +133,8 @@ def resolve(a: argparse.Namespace, on_gpu: bool) -> RunConfig:
     from mjx_grasp import env as env_lib
     from train import evaluation, ppo
 
-    defaults = GPU_DEFAULTS if on_gpu else CPU_DEFAULTS
-    get = lambda k: defaults[k] if getattr(a, k) is None else getattr(a, k)  # noqa: E731
+    defaults = GPU_PAPER if on_gpu else CPU_DEMO
+    get = lambda k: getattr(defaults, k) if getattr(a, k) is None else getattr(a, k)  # noqa: E731
     objects = list(evaluation.check_objects(a.objects))
     if len(objects) != 1:
         raise ValueError(f"--objects: one object a run (brax's PPO trains one env), got {len(objects)}")
