@@ -23,11 +23,11 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from mjx_grasp import baselines as B
 from mjx_grasp import contacts as contacts_lib
 from mjx_grasp import env as env_lib
 from mjx_grasp import objects as objects_lib
 from mjx_grasp import pregrasps as pregrasps_lib
+from mjx_grasp import release as release_lib
 from mjx_grasp import scene as scene_lib
 
 ENGINE = "c-mujoco"   # what meta["score"]["engine"] says for scores computed here
@@ -42,7 +42,7 @@ def held_model(m: mujoco.MjModel, idx: scene_lib.SceneIndex) -> mujoco.MjModel:
 
 def c_trial(m: mujoco.MjModel, d: mujoco.MjData, idx: scene_lib.SceneIndex, pos: np.ndarray, quat: np.ndarray,
             spread: float, steps: int, action: np.ndarray, env_cfg: env_lib.EnvConfig, substeps: int,
-            release: B.ReleaseRule | None = None, m_held: mujoco.MjModel | None = None) -> dict:
+            release: release_lib.ReleaseRule | None = None, m_held: mujoco.MjModel | None = None) -> dict:
     """One episode in C MuJoCo: the object at ``pos``/``quat`` (hand frame), ``steps`` control steps holding
     ``action``, then the env's drop test. With ``release``, the C twin of the Kappler score's closing
     (`baselines.ConstantTorqueRollout`): the object gets ``env.HOLD_ARMATURE`` and is put back at its start at
@@ -61,7 +61,7 @@ def c_trial(m: mujoco.MjModel, d: mujoco.MjData, idx: scene_lib.SceneIndex, pos:
     d.ctrl[:] = action
     held = release is not None
     if held:
-        medial_q, medial_v = B.medial_indices(m)
+        medial_q, medial_v = release_lib.medial_indices(m)
         cap, settle = release.cap_steps(env_cfg.ctrl_dt, steps), release.settle_steps(env_cfg.ctrl_dt)
     out = {"release_step": 0, "capped": False, "hold_drift": 0.0, "slip": 0.0}
     ref_pos = hold_pose[:3]
@@ -79,7 +79,7 @@ def c_trial(m: mujoco.MjModel, d: mujoco.MjData, idx: scene_lib.SceneIndex, pos:
         out["hold_drift"] = max(out["hold_drift"], float(np.linalg.norm(p - hold_pose[:3])))
         f = contacts_lib.link_forces_c(m, d, idx.geom_link, d.site_xmat[idx.palm_site])
         touching = np.any(np.linalg.norm(f.reshape(3, 3, 3), axis=-1) > env_cfg.contact_threshold, axis=-1)
-        done = B.fingers_done(touching, d.qpos[medial_q], d.qvel[medial_v], t * env_cfg.ctrl_dt, release)
+        done = release_lib.fingers_done(touching, d.qpos[medial_q], d.qvel[medial_v], t * env_cfg.ctrl_dt, release)
         by_fingers = bool(np.all(done)) and t < steps
         if by_fingers or t >= cap:
             held = False
@@ -167,7 +167,7 @@ def _run_chunk(job: tuple) -> list[dict]:
 
 def run_trials(name: str, cfg: scene_lib.SceneConfig, pos: np.ndarray, quat: np.ndarray, spread: np.ndarray,
                steps: int, action: Sequence[float] | np.ndarray, env_cfg: env_lib.EnvConfig,
-               release: B.ReleaseRule | None = None, workers: int = 1, chunk: int = 31,
+               release: release_lib.ReleaseRule | None = None, workers: int = 1, chunk: int = 31,
                verbose: bool = False) -> dict[str, np.ndarray]:
     """`c_trial` of every start pose (``pos [n, 3]``, ``quat [n, 4]`` hand frame, ``spread [n]`` rad) under
     ``action`` (``[4]`` or ``[n, 4]``) in object ``name``'s scene built with ``cfg``: arrays ``[n]`` by key.
@@ -222,7 +222,7 @@ class CRollout:
     with ``release`` also ``release_step``, ``capped``, ``hold_drift`` and ``slip``, arrays ``[len(ids)]``."""
 
     def __init__(self, name: str, pset: pregrasps_lib.PregraspSet, preset: str = "paper",
-                 release: B.ReleaseRule | None = None, workers: int = 1, verbose: bool = False, **overrides):
+                 release: release_lib.ReleaseRule | None = None, workers: int = 1, verbose: bool = False, **overrides):
         self.name, self.release, self.workers, self.verbose = name, release, int(workers), verbose
         self.env_cfg = env_lib.make_config(preset, **overrides)
         if self.env_cfg.impl != "jax":
