@@ -37,6 +37,7 @@ from mjx_grasp import env as env_lib
 from mjx_grasp import paper as paper_lib
 from mjx_grasp import noise as noise_lib
 from mjx_grasp import objects as objects_lib
+from mjx_grasp import c_episode
 from mjx_grasp import pregrasps as pregrasps_lib
 # Kappler's closing (hold the object until the fingers are done), shared with the C twin: re-exported here.
 from mjx_grasp.release import ReleaseRule, fingers_done, medial_indices  # noqa: F401
@@ -48,8 +49,7 @@ NUM_TRIALS = 31
 SCORE_THRESHOLD = 0.5
 SCORES: tuple[str, ...] = ("kappler", "drop")
 ENGINES: tuple[str, ...] = ("jax", "c")          # the env's MJX rollout, or its C MuJoCo twin (c_episode)
-# The paper's CT: one action for every object, full flexion torque on the three fingers, the spread motor off.
-PAPER_CT_ACTION: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 0.0)
+PAPER_CT_ACTION = paper_lib.PAPER_CT_ACTION   # the paper's one CT action for every object (mjx_grasp.paper)
 DEFAULT_SCORE = "kappler"
 # What meta["score"]["definition"] says for each score (bump the version when a definition changes).
 SCORE_DEFINITIONS: dict[str, str] = {"kappler": "kappler-freeze-v2", "drop": "drop-v1"}
@@ -365,8 +365,6 @@ def physics_scores(name: str, pset: pregrasps_lib.PregraspSet | None = None, ids
     t1 = time.perf_counter()
     kappler = score == "kappler"
     if engine == "c":
-        from mjx_grasp import c_episode   # imports this module: not at the top
-
         rollout = c_episode.CRollout(name, trials, preset, release=release if kappler else None, workers=workers,
                                      verbose=verbose, **overrides)
         engine_info = rollout.settings()

@@ -28,6 +28,7 @@ from typing import Sequence
 import jax
 import numpy as np
 
+from mjx_grasp import c_episode
 from mjx_grasp import env as env_lib
 from mjx_grasp import objects as objects_lib
 from mjx_grasp import pregrasps as pregrasps_lib
@@ -163,8 +164,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             t_ct = time.perf_counter()
             rollout = None
             if args.engine == "c":
-                from mjx_grasp import c_episode   # C MuJoCo only where asked for
-
                 rollout = c_episode.CRollout(name, pset, args.preset, workers=workers, **overrides)
             if args.ct_paper:
                 ct = paper_ct(name, pset, args.split, rollout, args.max_pregrasps, args.preset, args.batch,

@@ -27,3 +27,8 @@ PAPER: dict[int, dict[str, dict[str, float]]] = {
         "tape": {"P>0.5": 15.5, "CT": 33.3, "-C -N": 39.3, "C -N": 40.7, "-C N": 43.7, "C N": 44.4},
     },
 }
+
+# The paper's CT, "constant torque on every joint", as one action for every object: full flexion torque on the
+# three fingers (2 N m each), the spread motor at zero torque, so the preshape is kept (a spread torque of the
+# CT grid's size would drive the spread to a joint limit within the 10 s episode). Fractions of the motor limits.
+PAPER_CT_ACTION: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 0.0)

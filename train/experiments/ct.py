@@ -20,13 +20,11 @@ from typing import Any, Callable
 import numpy as np
 
 from mjx_grasp import io as fio
+# The paper's one CT action (why this one: mjx_grasp.paper), the same closing as the physics score's.
+from mjx_grasp.paper import PAPER_CT_ACTION
 from train.config import ExperimentConfig
 from train.experiments.cells import Cell
 
-# Full flexion torque on the three fingers (2 N m each), the spread motor at zero torque: the paper's "constant
-# torque on every joint" with the preshape kept (a spread torque of the grid's size would drive the spread to a
-# joint limit within the 10 s episode). The same closing as the physics score's (baselines.SCORE_ACTION).
-PAPER_CT_ACTION: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 0.0)
 MODES = {"paper": "CT", "tuned": "CT (tuned)"}   # mode -> column
 
 
