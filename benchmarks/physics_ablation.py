@@ -85,14 +85,9 @@ def _model(name: str, cfg: scene_lib.SceneConfig, drop_palm: bool) -> mujoco.MjM
 def _initial(name: str, mjm: mujoco.MjModel, batch: int) -> tuple[mjx.Model, mjx.Data]:
     """Batched data of ``mjm`` at the env's reset states (train pre-grasps, drawn with seed 0)."""
     env = env_lib.make_env((name,), preset="paper", num_envs=batch, episode_steps=10**9)
-    # The qpos env.reset(PRNGKey(0)) starts from (its pre-grasp draw, then env._initial_data's pose), op by op:
-    # the env's reset program is not compiled for poses alone (tens of seconds on CPU; equal within float rounding).
+    # The qpos env.reset(PRNGKey(0)) starts from, without compiling the env's reset program for poses alone.
     s = env.scenes[0]
-    ids = s.reset_pool[jax.random.randint(jax.random.split(jax.random.PRNGKey(0), 2)[1], (batch,), 0,
-                                          s.reset_pool.shape[0])]
-    qpos = jnp.tile(s.template.qpos, (batch, 1)).at[:, s.idx.spread_qpos].set(s.spread[ids][:, None])
-    qpos = qpos.at[:, s.idx.object_qpos:s.idx.object_qpos + 3].set(s.obj_pos[ids])
-    qpos = qpos.at[:, s.idx.object_qpos + 3:s.idx.object_qpos + 7].set(s.obj_quat[ids])
+    qpos = jax.vmap(lambda i: env.start_qpos(s, i))(env.reset_pregrasps(jax.random.PRNGKey(0))[1][0])
     m = mjx.put_model(mjm)
     template = mjx.make_data(m)
     d = jax.jit(jax.vmap(lambda q: broadphase.forward(m, template.replace(qpos=q, ctrl=jnp.asarray(CLOSING)))))(qpos)

@@ -223,14 +223,15 @@ class GraspEnv:
 
     def reset(self, rng: jax.Array) -> State:
         """Start every scene at a pre-grasp drawn uniformly from ``cfg.split`` (per object), or at the fixed ones."""
+        return self.reset_to(*self.reset_pregrasps(rng))
+
+    def reset_pregrasps(self, rng: jax.Array) -> tuple[jax.Array, tuple[jax.Array, ...]]:
+        """What ``reset(rng)`` draws: ``(key for reset_to, ids)``, ``ids[o]`` ``[b]`` pre-grasp indices of object o."""
         keys = jax.random.split(rng, len(self.scenes) + 1)
         if self.fixed_ids is not None:
-            return self.reset_to(keys[0], self.fixed_ids)
-        ids = tuple(
-            s.reset_pool[jax.random.randint(k, (self.sub_batch,), 0, s.reset_pool.shape[0])]
-            for s, k in zip(self.scenes, keys[1:])
-        )
-        return self.reset_to(keys[0], ids)
+            return keys[0], self.fixed_ids
+        return keys[0], tuple(s.reset_pool[jax.random.randint(k, (self.sub_batch,), 0, s.reset_pool.shape[0])]
+                              for s, k in zip(self.scenes, keys[1:]))
 
     def reset_to(self, rng: jax.Array, pregrasp_ids: Sequence[jax.Array] | jax.Array) -> State:
         """Start scene i of object o at pre-grasp ``pregrasp_ids[o][i]`` (indices into that object's set).
@@ -365,12 +366,16 @@ class GraspEnv:
         n = self.sub_batch
         return [x[i * n:(i + 1) * n] for i in range(len(self.scenes))]
 
-    def _initial_data(self, s: _ObjectScene, i: jax.Array) -> mjx.Data:
+    @staticmethod
+    def start_qpos(s: _ObjectScene, i: jax.Array) -> jax.Array:
+        """``[nq]``: scene ``s`` at its pre-grasp ``i`` (the spread, the object's pose in the hand), before ``forward``."""
         qpos = s.template.qpos
         qpos = qpos.at[s.idx.spread_qpos].set(s.spread[i])
         qpos = qpos.at[s.idx.object_qpos:s.idx.object_qpos + 3].set(s.obj_pos[i])
-        qpos = qpos.at[s.idx.object_qpos + 3:s.idx.object_qpos + 7].set(s.obj_quat[i])
-        d = s.template.replace(qpos=qpos, qvel=jnp.zeros_like(s.template.qvel))
+        return qpos.at[s.idx.object_qpos + 3:s.idx.object_qpos + 7].set(s.obj_quat[i])
+
+    def _initial_data(self, s: _ObjectScene, i: jax.Array) -> mjx.Data:
+        d = s.template.replace(qpos=self.start_qpos(s, i), qvel=jnp.zeros_like(s.template.qvel))
         return s.backend.forward(d)
 
     def _physics(self, s: _ObjectScene, d: mjx.Data, ctrl: jax.Array, force: jax.Array,

@@ -23,14 +23,10 @@ def _closing_states(m: mjx.Model, qpos: jax.Array, n: int, step) -> mjx.Data:
 
 
 def _reset_qpos(env: env_lib.GraspEnv, key: jax.Array) -> jax.Array:
-    """``[B, nq]``: the qpos ``env.reset(key)`` starts from (its pre-grasp draw, then ``_initial_data``'s pose),
-    op by op (equal to its qpos to 6e-8, float rounding): no compile of the env's reset program, which this module
-    needs only for the poses."""
+    """``[B, nq]``: the qpos ``env.reset(key)`` starts from, from the env's own draw and pose (``reset_pregrasps``,
+    ``start_qpos``) without compiling the reset program, which this module needs only for the poses."""
     s = env.scenes[0]
-    ids = s.reset_pool[jax.random.randint(jax.random.split(key, 2)[1], (env.num_envs,), 0, s.reset_pool.shape[0])]
-    q = jnp.tile(s.template.qpos, (env.num_envs, 1)).at[:, s.idx.spread_qpos].set(s.spread[ids][:, None])
-    q = q.at[:, s.idx.object_qpos:s.idx.object_qpos + 3].set(s.obj_pos[ids])
-    return q.at[:, s.idx.object_qpos + 3:s.idx.object_qpos + 7].set(s.obj_quat[ids])
+    return jax.vmap(lambda i: env.start_qpos(s, i))(env.reset_pregrasps(key)[1][0])
 
 
 @pytest.fixture(scope="module")
