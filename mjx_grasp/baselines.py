@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_grasp import acting
 from mjx_grasp import env as env_lib
 from mjx_grasp import paper as paper_lib
 from mjx_grasp import noise as noise_lib
@@ -41,6 +42,7 @@ from mjx_grasp import c_episode
 from mjx_grasp import pregrasps as pregrasps_lib
 # Kappler's closing (hold the object until the fingers are done), shared with the C twin: re-exported here.
 from mjx_grasp.release import ReleaseRule, fingers_done, medial_indices  # noqa: F401
+from mjx_grasp.held_closing import HeldClosing
 
 CT_FLEX_GRID: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
 CT_SPREAD_GRID: tuple[float, ...] = (-0.5, 0.0, 0.5)
@@ -82,9 +84,6 @@ def wilson_interval(k: float, n: float, z: float = 1.96) -> tuple[float, float]:
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-# The object's position in the palm frame inside the env's observation (env.py's module doc: 4 joint angles,
-# then the position). The rollouts turn pose noise off, so it is the true position.
-_OBS_OBJ_POS = slice(4, 7)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -132,58 +131,21 @@ class ConstantTorqueRollout:
         self.env = env_lib.make_env((name,), contacts=False, pose_noise=False, preset=preset,
                                     pregrasps=[_pad_table(pset)], num_envs=self.batch,
                                     **({"hold_object": True} if release is not None else {}), **overrides)
-        if release is not None:
-            self._medial_q, self._medial_v = medial_indices(self.env.scenes[0].mj_model)
+        self._held = None if release is None else HeldClosing(self.env, release)
         self._fn = jax.jit(self._run)
         self._rng = jax.random.PRNGKey(0)   # only feeds observation noise, which is off
 
     def _run(self, ids: jax.Array, actions: jax.Array, rng: jax.Array) -> dict[str, jax.Array]:
-        env = self.env
-        state = env.reset_to(rng, ids)
-        out = {}
-        if self.release is None:
-            state = jax.lax.fori_loop(0, env.episode_length, lambda _, s: env.step(s, actions), state)
-        else:
-            state, out = self._closing_with_hold(state, actions)
-        m = state.metrics
+        state = self.env.reset_to(rng, ids)
+        env = self.env if self.release is None else self._held
+        if self.release is not None:
+            state = self._held.init(state)
+        final = acting.generate_unroll(env, state, lambda s, t: (actions, ()), self.env.episode_length,
+                                       record=False).final
+        m = final.metrics
         return {"success": m["success"] > 0.5, "unstable": m["unstable"] > 0.5,
-                "displacement": m["drop_displacement"], **out}
-
-    def _closing_with_hold(self, state, actions: jax.Array):
-        """The episode under `ReleaseRule` (the env holds while ``info["hold"]``; this decides when to let go)."""
-        env, rule, cfg = self.env, self.release, self.env.cfg
-        b, steps = env.num_envs, cfg.episode_steps
-        cap, settle = rule.cap_steps(cfg.ctrl_dt, steps), rule.settle_steps(cfg.ctrl_dt)
-        start = state.obs[:, _OBS_OBJ_POS]
-        dist = lambda x, y: jnp.linalg.norm(x - y, axis=-1)
-
-        def body(t, c):
-            st, rel_step, capped, since, ref_pos, drift, slip = c
-            held = st.info["hold"]
-            st = env.step(st, actions)
-            pos = st.obs[:, _OBS_OBJ_POS]       # after the policy's part of the step, before any drop test
-            d = st.pipeline_state[0]
-            touching = jnp.any(jnp.linalg.norm(st.info["link_forces"].reshape(b, 3, 3, 3), axis=-1)
-                               > cfg.contact_threshold, axis=-1)                      # [b, 3] fingers
-            done = fingers_done(touching, d.qpos[:, self._medial_q], d.qvel[:, self._medial_v],
-                                (t + 1) * cfg.ctrl_dt, rule)
-            # On the last step the joints above are the drop test's end: there only the cap can release.
-            by_fingers = jnp.all(done, axis=-1) & (t + 1 < steps)
-            release = held & (by_fingers | (t + 1 >= cap))
-            drift = jnp.where(held, jnp.maximum(drift, dist(pos, start)), drift)
-            since = jnp.where(held, 0, since + 1)       # control steps since the release (0: released now)
-            set_ref = (release if settle == 0 else ~held) & (since == settle)
-            ref_pos = jnp.where(set_ref[:, None], pos, ref_pos)
-            slip = jnp.where(~held & (since > settle), jnp.maximum(slip, dist(pos, ref_pos)), slip)
-            rel_step = jnp.where(release, t + 1, rel_step)
-            capped = jnp.where(release, ~by_fingers, capped)
-            st = st.replace(info={**st.info, "hold": held & ~release})
-            return st, rel_step, capped, since, ref_pos, drift, slip
-
-        zeros, izeros = jnp.zeros(b), jnp.zeros(b, jnp.int32)
-        carry = (state, izeros, jnp.zeros(b, bool), izeros, start, zeros, zeros)
-        state, rel_step, capped, _, _, drift, slip = jax.lax.fori_loop(0, steps, body, carry)
-        return state, {"release_step": rel_step, "capped": capped, "hold_drift": drift, "slip": slip}
+                "displacement": m["drop_displacement"],
+                **({} if self.release is None else HeldClosing.outputs(final))}
 
     def __call__(self, ids: np.ndarray, action: Sequence[float] | np.ndarray) -> dict[str, np.ndarray]:
         ids = np.asarray(ids, np.int64)
