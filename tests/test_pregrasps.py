@@ -85,6 +85,9 @@ def test_stored_region_mix(name, stored):
     quota = G.region_quota(np.array([r["weight"] for r in regions]), len(pset))
     np.testing.assert_array_equal(np.bincount(pset.region, minlength=len(regions)), quota)
     assert pset.meta["region_mix"] == {r["name"]: int(q) for r, q in zip(regions, quota)}
+    # made with the code's weights (a weight changed without regenerating fails here), every region kept in the mix
+    assert [(r.name, r.weight) for r in R.for_object(objects.load(name))] == [(r["name"], r["weight"]) for r in regions]
+    assert min(r["weight"] for r in regions) >= 0.10
     # the spreads are within each region's pre-shape
     for j, r in enumerate(regions):
         s = np.rad2deg(pset.spread[pset.region == j])

@@ -3,7 +3,9 @@
 A region says how the pre-grasp generator draws a candidate (`pregrasp_generator`): on which part of the
 surface, with which roll and spread, how far from the surface, and which of the object's pieces the closing
 fingers must end on (the reach check's region rule). Regions are drawn in proportion to their weights, so the
-mix of a set is a choice, not an accident of surface area. Object frame (origin at the COM, metres, degrees
+mix of a set is a choice, not an accident of surface area. The drill's, hammer's and tape's weights are calibrated
+so that the sets' P>0.5 and CT land near the paper's figures (docs/assets.md, section 7); the donut's and the
+bottle's are the first, planner-like choice. Object frame (origin at the COM, metres, degrees
 where named so); the regions are built from the object's own pieces, by name, so they follow the recipes.
 Why these regions, rolls and spreads: docs/assets.md, "Objects and pre-grasps like the paper's (issue 21)".
 """
@@ -104,10 +106,10 @@ def _hammer(obj: ObjectModel) -> tuple[Region, ...]:
     side = (-0.5, 0.5)
     return (
         # power grasps of the grip half of the handle (x runs from the grip end towards the head)
-        Region("handle", 0.50, "surface", ("handle",), (0.0, 15.0), "align_x", X, psi_deg=20.0,
+        Region("handle", 0.10, "surface", ("handle",), (0.0, 15.0), "align_x", X, psi_deg=20.0,
                band=(h0, 0.5 * (h0 + head0)), normal_dot=side),
-        Region("head", 0.30, "surface", ("head", "face", "peen"), (0.0, 90.0)),
-        Region("neck", 0.20, "surface", ("handle", "head"), (0.0, 30.0), "align_x", X, psi_deg=30.0,
+        Region("head", 0.80, "surface", ("head", "face", "peen"), (0.0, 90.0)),
+        Region("neck", 0.10, "surface", ("handle", "head"), (0.0, 30.0), "align_x", X, psi_deg=30.0,
                band=(head0 - 0.05, head0), normal_dot=side),
     )
 
@@ -115,13 +117,13 @@ def _hammer(obj: ObjectModel) -> tuple[Region, ...]:
 def _drill(obj: ObjectModel) -> tuple[Region, ...]:
     return (
         # the vertical grip (z), wrapped like a handle
-        Region("grip", 0.40, "surface", ("handle",), (0.0, 15.0), "align_x", Z, psi_deg=15.0, max_tilt_deg=10.0,
+        Region("grip", 0.10, "surface", ("handle",), (0.0, 15.0), "align_x", Z, psi_deg=15.0, max_tilt_deg=10.0,
                normal_dot=(-0.5, 0.5)),
         # onto the motor body from above, fingers closing across the chuck axis (x)
-        Region("body_top", 0.25, "surface", ("body",), (0.0, 30.0), "align_x", X, psi_deg=20.0,
+        Region("body_top", 0.30, "surface", ("body",), (0.0, 30.0), "align_x", X, psi_deg=20.0,
                normal_dot=(0.5, 1.0)),
         Region("battery", 0.20, "surface", ("battery",), (0.0, 90.0)),
-        Region("chuck", 0.15, "surface", ("chuck", "body"), (0.0, 30.0), "align_x", X, psi_deg=20.0,
+        Region("chuck", 0.40, "surface", ("chuck", "body"), (0.0, 30.0), "align_x", X, psi_deg=20.0,
                normal_dot=(-0.5, 0.5)),
     )
 
@@ -147,7 +149,7 @@ def for_object(obj: ObjectModel) -> tuple[Region, ...]:
     with any roll and a spread of 0-90 degrees (the generator before regions; e.g. a user's mesh)."""
     builders = {"bottle": _bottle, "hammer": _hammer, "drill": _drill,
                 "donut": lambda o: _ring(o, (0.40, 0.35, 0.25)),
-                "tape": lambda o: _ring(o, (0.40, 0.35, 0.25))}
+                "tape": lambda o: _ring(o, (0.20, 0.10, 0.70))}
     if obj.name in builders:
         try:
             return builders[obj.name](obj)
