@@ -7,7 +7,8 @@
   and return of the first episode (what ``--brax-evals`` reports as ``eval/episode_success``).
 - ``python -m train.ppo`` end to end on a tiny config (the CPU default, no brax evaluation: the wrappers above
   pin what it would report, and a faked ``ppo.train`` that ``--brax-evals`` reaches it): brax's ``ppo.train``
-  runs and the outputs (args, metrics, checkpoint that loads, eval on test pre-grasps) are written.
+  runs and the outputs (args, metrics, checkpoint that loads, eval on test pre-grasps) are written. With
+  brax's evaluations off, brax builds its evaluator on a stand-in eval env (no MJX reset compiled for it).
 - Bad flags exit 2 with one line, before anything compiles.
 """
 
@@ -156,6 +157,34 @@ def test_brax_evals_flag_reaches_brax_ppo(tmp_path, monkeypatch):
             ppo_cli.main(TINY + [flag, "--out", str(tmp_path / flag)])
         assert seen["run_evals"] is want and seen["num_evals"] == 1
         assert seen["eval_env"].native.cfg.split == "test" and seen["env"].native.cfg.split == "train"
+
+
+def test_brax_builds_its_evaluator_on_the_eval_env_only_when_it_evaluates(envs, monkeypatch):
+    """brax's ``ppo.train`` builds its evaluator (and compiles the eval env's reset) even with ``run_evals`` off:
+    then it gets a stand-in whose reset is a few zeros of the adapter's observation shapes; with evaluations on,
+    the eval env itself."""
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_brax_train(env, **kw):
+        seen.update(kw)
+        raise Stop
+    monkeypatch.setattr(ppo.brax_ppo, "train", fake_brax_train)
+    adapter = brax_env.BraxGraspEnv(envs[1].native, privileged=True)
+    for run_evals in (True, False):
+        with pytest.raises(Stop):
+            ppo.train(adapter, ppo.PRESETS["tiny"], num_timesteps=32, num_evals=1, eval_env=adapter,
+                      run_evals=run_evals)
+        assert seen["run_evals"] is run_evals and (seen["eval_env"] is adapter) is run_evals
+    stand_in = seen["eval_env"]
+    assert isinstance(stand_in, ppo._NoEvaluations)
+    s = jax.jit(brax_wrappers.EvalWrapper(brax_wrappers.wrap(stand_in, episode_length=8)).reset)(
+        jax.random.split(jax.random.PRNGKey(0), 3))
+    assert {k: v.shape for k, v in s.obs.items()} == {"state": (3, 44), "privileged_state": (3, 45)}
+    with pytest.raises(RuntimeError, match="never stepped"):
+        stand_in.step(s, jnp.zeros(4))
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -20,6 +20,7 @@ from typing import Any, Callable, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from brax.envs.base import Env, State
 from brax.training.acme import running_statistics, specs
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as brax_ppo
@@ -103,6 +104,35 @@ class _OutOfTime(Exception):
     pass
 
 
+class _NoEvaluations(Env):
+    """The eval env handed to brax's ``ppo.train`` when ``run_evals`` is off. brax builds its evaluator anyway
+    and compiles that env's batched reset at once (about a minute of MJX tracing and compiling on a 2-core CPU)
+    but never steps it; this stand-in's reset is a few zeros of the same observation shapes. Never stepped."""
+
+    def __init__(self, env: Env):
+        self._observation_size, self._action_size = env.observation_size, env.action_size
+
+    @property
+    def observation_size(self):
+        return self._observation_size
+
+    @property
+    def action_size(self) -> int:
+        return self._action_size
+
+    @property
+    def backend(self) -> str:
+        return "none"
+
+    def reset(self, rng: jax.Array) -> State:
+        size = self._observation_size
+        obs = ({k: jnp.zeros(v) for k, v in size.items()} if isinstance(size, dict) else jnp.zeros(size))
+        return State(pipeline_state=None, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()), metrics={}, info={})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        raise RuntimeError("brax's evaluations are off (run_evals=False): the eval env is never stepped")
+
+
 @dataclasses.dataclass
 class Result:
     """What ``train`` returns: brax's ``make_policy``, the final and the untrained params, one row of brax's
@@ -164,7 +194,8 @@ def train(env: brax_env.BraxGraspEnv, config: PPOConfig, *, num_timesteps: int, 
         reward_scaling=config.reward_scaling, normalize_observations=config.normalize_observations,
         clipping_epsilon=config.clipping_epsilon, gae_lambda=config.gae_lambda, max_grad_norm=config.max_grad_norm,
         num_resets_per_eval=config.num_resets_per_eval, network_factory=network_factory(config), seed=seed,
-        eval_env=eval_env, num_eval_envs=config.num_eval_envs, deterministic_eval=True, run_evals=run_evals,
+        eval_env=eval_env if run_evals else _NoEvaluations(env), num_eval_envs=config.num_eval_envs,
+        deterministic_eval=True, run_evals=run_evals,
         progress_fn=progress_fn, policy_params_fn=policy_params_fn)
     stopped = False
     try:
