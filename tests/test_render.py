@@ -64,18 +64,30 @@ def test_frame_count_rule():
     assert render.expected_frames(1000, 50) == 1101
 
 
+def _mp4_frames(path: Path) -> list[np.ndarray]:
+    import imageio.v2 as imageio
+
+    with imageio.get_reader(path) as r:
+        return [np.asarray(f) for f in r]
+
+
 @pytest.mark.slow
-def test_ct_gif_has_every_frame(gl, tmp_path):
-    out = tmp_path / "ct.gif"
+def test_ct_video_has_every_frame(gl, tmp_path):
+    """The CT policy without a checkpoint, every frame: one render, an MP4 where imageio + imageio-ffmpeg are
+    installed (pip install -e '.[render]', as CI), else a GIF (the GIF writer is also pinned by the policy
+    render below)."""
+    mp4 = importlib.util.find_spec("imageio_ffmpeg") is not None
+    out = tmp_path / ("ct.mp4" if mp4 else "ct.gif")
     info = _render(gl, "--policy", "ct", "--object", "donut", "--preset", "tiny", "--pregrasp", "0",
                    "--width", "160", "--height", "120", "--out", str(out))
-    frames = _gif_frames(out)
+    frames = _mp4_frames(out) if mp4 else _gif_frames(out)
     assert len(frames) == info["frames"] == render.expected_frames(TINY_T, TINY_DROP) == 29
     assert frames[0].shape == (120, 160, 3)
     assert all(f.std() > 1 for f in frames)                      # not blank
     assert not np.array_equal(frames[1], frames[-1])              # the scene moves
     assert info["policy"] == "ct" and info["states"] == 29 and isinstance(info["env_success"], bool)
     assert 0.0 <= info["c_resim_drop_displacement_m"] < 10.0
+    assert out.stat().st_size > 1000
 
 
 @pytest.fixture(scope="module")
@@ -102,17 +114,3 @@ def test_policy_from_checkpoint_with_stride(gl, fresh_checkpoint, tmp_path):
     assert len(_gif_frames(out)) == info["frames"] == render.expected_frames(TINY_T, TINY_DROP, stride=2) == 15
     assert info["policy"] == "trpo" and info["run"] == 1 and info["contacts"] and info["preset"] == "tiny"
     assert info["object"] == "donut" and info["pregrasp_index"].startswith("test #2")
-
-
-@pytest.mark.slow
-@pytest.mark.skipif(importlib.util.find_spec("imageio_ffmpeg") is None,
-                    reason="MP4 needs imageio + imageio-ffmpeg (pip install -e '.[render]'); GIF is tested above")
-def test_ct_mp4(gl, tmp_path):
-    import imageio.v2 as imageio
-
-    out = tmp_path / "ct.mp4"
-    info = _render(gl, "--policy", "ct", "--object", "donut", "--preset", "tiny", "--width", "160", "--height",
-                   "120", "--out", str(out))
-    with imageio.get_reader(out) as r:
-        n = sum(1 for _ in r)
-    assert n == info["frames"] == 29 and out.stat().st_size > 1000
