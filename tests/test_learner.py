@@ -337,10 +337,9 @@ def test_grasp_env_exposes_the_noise_free_44d_critic_observation():
 
     env = make_env("donut", contacts=False, pose_noise=True, preset="tiny", num_envs=4)
     assert env.observation_size == 17
-    reset = jax.jit(env.reset)
-    step = jax.jit(env.step)
-    s0 = reset(jax.random.PRNGKey(0))
-    s1 = step(s0, jnp.full((4, 4), 0.5))
+    # reset and one step as one program (one compile)
+    s0, s1 = jax.jit(lambda k, a: (lambda s: (s, env.step(s, a)))(env.reset(k)))(jax.random.PRNGKey(0),
+                                                                                jnp.full((4, 4), 0.5))
     for s in (s0, s1):
         obs, crit = np.asarray(s.obs), np.asarray(s.info["critic_obs"])
         assert obs.shape == (4, 17) and crit.shape == (4, 44)
