@@ -21,16 +21,16 @@ jax.config.update("jax_compilation_cache_dir", str(_REPO / ".jax_cache"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
-# Seconds each heavy file takes on a fresh clone (2-core CPU, cold cache): the 2026-12-17 CI run
-# (benchmarks/RESULTS.md), with test_ppo, test_broadphase and test_benchmarks scaled by the CPU seconds their
-# 2026-12-17 cuts saved (one file at a time, cold cache: 430 -> 362, 288 -> 175, about -13 %).
+# CPU seconds (user + sys, subprocesses included) each heavy file takes alone on the 2-core CPU with a cold cache
+# and XLA's fast-compile mode, measured one file at a time on 2026-12-17 (after that day's cuts;
+# the machine shared with another job, so good to about 10 %).
 # pytest-xdist hands out whole files (`--dist loadfile`) in collection order when run with
 # `--no-loadscope-reorder` (.ci/run): the heaviest first, so that no long file starts last on one worker while
 # the other idles (its default orders files by their number of tests, which put these last).
-_FILE_SECONDS = {"test_reliability.py": 439, "test_ppo.py": 397, "test_benchmarks.py": 360,
-                 "test_experiments.py": 266, "test_broadphase.py": 263, "test_render.py": 203, "test_learner.py": 199,
-                 "test_sharding.py": 193, "test_baselines.py": 126, "test_warp.py": 120, "test_env.py": 99,
-                 "test_trpo.py": 90, "test_driver.py": 81}
+_FILE_SECONDS = {"test_reliability.py": 338, "test_benchmarks.py": 320, "test_ppo.py": 292,
+                 "test_experiments.py": 239, "test_sharding.py": 195, "test_broadphase.py": 178, "test_learner.py": 174,
+                 "test_warp.py": 164, "test_baselines.py": 137, "test_trpo.py": 134, "test_env.py": 126,
+                 "test_render.py": 116, "test_driver.py": 86}
 
 
 def pytest_collection_modifyitems(config, items):
