@@ -2,15 +2,21 @@
 
 Nearly all of the suite's time is tracing and compiling tiny programs, so the tests compile with most XLA
 optimisations off (``JAX_DISABLE_MOST_OPTIMIZATIONS``, about a third less compile time a program, measured in
-benchmarks/RESULTS.md); the variable is set in the environment so that the CLIs the tests start in subprocesses
-compile the same way (and hit the same cache entries). Numerics may differ from an optimised build in the last
-bits, so tests compare floats with tolerances, never bit for bit across two differently built programs.
+benchmarks/RESULTS.md) and XLA:CPU's fast-compile preset; both are set in the environment so that the CLIs the
+tests start in subprocesses compile the same way (and hit the same cache entries). Numerics may differ from an
+optimised build in the last bits, so tests compare floats with tolerances, never bit for bit across two
+differently built programs.
 """
 
 import os
 from pathlib import Path
 
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+# XLA:CPU's own fast-compile preset on top (about a fifth less compile time a program, measured in
+# benchmarks/RESULTS.md), in XLA_FLAGS so that the subprocesses get it too; not where the caller chose a preset.
+_FLAGS = os.environ.get("XLA_FLAGS", "")
+if os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] not in ("0", "") and "xla_cpu_opt_preset" not in _FLAGS:
+    os.environ["XLA_FLAGS"] = f"{_FLAGS} --xla_cpu_opt_preset=CPU_OPT_PRESET_FAST_COMPILE".strip()
 
 import jax  # noqa: E402  (after the environment variable, which jax reads at import)
 
