@@ -29,7 +29,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 # CPU seconds (user + sys, subprocesses included) each heavy file takes alone on the 2-core CPU with a cold cache
 # and XLA's fast-compile mode, measured one file at a time on 2026-12-17 (after that day's cuts;
-# the machine shared with another job, so good to about 10 %).
+# the machine shared with another job, so good to about 10 %), before XLA:CPU's fast-compile preset above, which
+# then cut 2-18 % a file (test_reliability 307, test_benchmarks 306, test_sharding 190, test_env 103).
 # pytest-xdist hands out whole files (`--dist loadfile`) in collection order when run with
 # `--no-loadscope-reorder` (.ci/run): the heaviest first, so that no long file starts last on one worker while
 # the other idles (its default orders files by their number of tests, which put these last).

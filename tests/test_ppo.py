@@ -74,8 +74,11 @@ def test_adapter_under_brax_wrappers_matches_native_env(envs):
     np.testing.assert_allclose(np.asarray(rew), n_rew, atol=1e-4)
     np.testing.assert_array_equal(np.asarray(succ), n_succ)
     # a scene that flew off (tens of cm) drifts apart in the last float bits between the vmapped and the batched
-    # program: relative there, absolute near 0 (the success flags above are compared exactly)
-    np.testing.assert_allclose(np.asarray(disp), n_disp, rtol=1e-4, atol=1e-5)
+    # program, more under XLA:CPU's fast-compile preset (8.5e-5 m at 0.21 m measured): relative 1e-3 there; the
+    # held ones, within the drop radius, to 1e-5 m (the success flags above are compared exactly)
+    far = n_disp > native.cfg.drop_radius
+    np.testing.assert_allclose(np.asarray(disp)[far], n_disp[far], rtol=1e-3)
+    np.testing.assert_allclose(np.asarray(disp)[~far], n_disp[~far], rtol=1e-4, atol=1e-5)
     np.testing.assert_array_equal(np.asarray(done), n_done)
     assert np.asarray(done)[[T - 1, 2 * T - 1]].all() and np.asarray(done).sum() == 2 * B
     # the drop test ran at the end of each episode and only there
