@@ -46,7 +46,8 @@ def test_link_forces_match_c_mujoco(name):
     # bottle (benchmarks/contact_agreement.py, docs/physics.md): other contacts for mesh pieces. The hammer's set with
     # calibrated region weights (2026-12-17) puts one known outlier among its four: test pre-grasp 9, a head grasp,
     # 34 % (finger 3's medial link 59.6 N in C, 38.8 N in warp; the others 0-0.01 %), as in the rebuilt objects'
-    # record (results/fidelity/contact_agreement.md: hammer states up to 34 %).
+    # record (results/fidelity/contact_agreement.md: hammer states up to 34 %). Solved to convergence by both
+    # engines it agrees to 0.0 % (results/fidelity/warp_outliers.json): the 2/4 solve's stopping point, not contacts.
     outliers = 1 if name == "hammer" else 0
     assert np.median(err) <= 0.01 and np.sum(err > 0.10) <= outliers, err
 
