@@ -16,14 +16,17 @@ dl() { $PY -m pip download -q --no-deps --only-binary=:all: --python-version 3.1
 mkdir -p .whl
 dl .whl mujoco==4.0.1 mujoco-core==4.0.1 mujoco-mjx==3.17.0 trimesh brax==0.14.2 jaxopt ml-collections \
   tensorboardX tqdm glfw
-rm -rf .warp_parts /tmp/warp_repack && mkdir -p /tmp/warp_repack/x .warp_parts/1 .warp_parts/2
+# Built under /tmp first; the old .warp_parts is replaced only once the new parts are complete.
+rm -rf /tmp/warp_repack && mkdir -p /tmp/warp_repack/x /tmp/warp_repack/parts/1 /tmp/warp_repack/parts/2
 dl /tmp/warp_repack warp-lang==1.20.1
 W=$(ls /tmp/warp_repack/warp_lang-*.whl)
 T=/tmp/warp_repack/warp_site.tar.xz
 ( cd /tmp/warp_repack/x && unzip -q "$W" && tar --exclude=warp/bin/warp-clang.so --exclude=warp/examples \
     --exclude=warp/tests -cf - warp warp_lang-*.dist-info | xz -9 -T0 > "$T" )
 split -n 2 -d -a 1 "$T" /tmp/warp_repack/part.
-mv /tmp/warp_repack/part.0 .warp_parts/1/ && mv /tmp/warp_repack/part.1 .warp_parts/2/
-echo 2 > .warp_parts/2/NPARTS
-sha256sum "$T" | cut -d' ' -f1 > .warp_parts/2/SHA256
+mv /tmp/warp_repack/part.0 /tmp/warp_repack/parts/1/ && mv /tmp/warp_repack/part.1 /tmp/warp_repack/parts/2/
+echo 2 > /tmp/warp_repack/parts/2/NPARTS
+sha256sum "$T" | cut -d' ' -f1 > /tmp/warp_repack/parts/2/SHA256
+rm -rf .warp_parts.old && { [ ! -d .warp_parts ] || mv .warp_parts .warp_parts.old; } \
+  && mv /tmp/warp_repack/parts .warp_parts && rm -rf .warp_parts.old
 du -sh .whl .warp_parts/*
