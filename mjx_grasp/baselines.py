@@ -136,16 +136,15 @@ class ConstantTorqueRollout:
         self._rng = jax.random.PRNGKey(0)   # only feeds observation noise, which is off
 
     def _run(self, ids: jax.Array, actions: jax.Array, rng: jax.Array) -> dict[str, jax.Array]:
-        state = self.env.reset_to(rng, ids)
-        env = self.env if self.release is None else self._held
-        if self.release is not None:
-            state = self._held.init(state)
+        env, state = self.env, self.env.reset_to(rng, ids)
+        if self._held is not None:
+            env, state = self._held, self._held.init(state)
         final = acting.generate_unroll(env, state, lambda s, t: (actions, ()), self.env.episode_length,
                                        record=False).final
         m = final.metrics
         return {"success": m["success"] > 0.5, "unstable": m["unstable"] > 0.5,
                 "displacement": m["drop_displacement"],
-                **({} if self.release is None else HeldClosing.outputs(final))}
+                **({} if self._held is None else HeldClosing.outputs(final))}
 
     def __call__(self, ids: np.ndarray, action: Sequence[float] | np.ndarray) -> dict[str, np.ndarray]:
         ids = np.asarray(ids, np.int64)

@@ -66,7 +66,7 @@ class HeldClosing:
         return st.replace(info={
             **st.info, "hold": held & ~release, "since": since, "ref_pos": ref_pos,
             "drift": drift, "slip": slip, "release_step": jnp.where(release, t + 1, info["release_step"]),
-            "capped": jnp.where(release, ~by_fingers, info["capped"]), "start": info["start"]})
+            "capped": jnp.where(release, ~by_fingers, info["capped"])})
 
     @staticmethod
     def outputs(state: Any) -> dict[str, jax.Array]:
