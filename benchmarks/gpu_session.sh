@@ -12,6 +12,7 @@
 #   LIMIT=280 bash benchmarks/gpu_session.sh small   # issues 23, 21: adapter cost, the tape's cull
 #   bash benchmarks/gpu_session.sh ppo            # issue 23: brax PPO vs TRPO (BUDGET_S each), adapter cost
 #   bash benchmarks/gpu_session.sh warptrain [ENVS]  # issue 17: 100-iteration paper-preset drill run on warp
+#   LIMIT=570 bash benchmarks/gpu_session.sh warpall  # issue 17: warp throughput, every object, then the drill's paper run
 #   bash benchmarks/gpu_session.sh cull          # issue 7: the tight broad phase on tape + donut (K=32: another K), profile
 # On the lent machine, with .whl carried (see README). Logs and JSON go to $OUT, packed into $OUT/session.tgz.
 set -o pipefail
@@ -140,6 +141,19 @@ warptrain)
   timeout $((580 - SECONDS)) python3 benchmarks/train_speed.py --impl warp --objects drill --preset paper \
     --num-envs ${2:-4096} --repeats 1 --iterations 100 --time-limit $((520 - SECONDS)) \
     --out $OUT/train_speed_warp.json 2>&1 | w train_speed_warp.log
+  ;;
+warpall)
+  # Issue 17's targets in one call on a warm machine with warp in /tmp/site (benchmarks/gpu_warp.sh): MJX-warp
+  # throughput of every object at 65,536 scenes against C rollout on the host's cores, then the paper-preset
+  # training of the drill through the main command (GPU defaults: 4,096 envs, 100 iterations, baselines' TRPO,
+  # evaluation on the test split at the end), timed, for the rest of the call (LIMIT s).
+  export WARP_CACHE_PATH=/tmp/warp_cache XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
+  timeout $((${LIMIT:-570} * 2 / 5 - SECONDS)) python3 benchmarks/throughput.py --objects drill hammer donut bottle tape \
+    --impls warp --batch-sizes 65536 --steps 20 --repeats 2 --out $OUT/throughput_warp.json 2>&1 | w throughput_warp.log
+  t0=$SECONDS
+  timeout $((${LIMIT:-570} - SECONDS)) python3 -m train.trpo --objects drill --impl warp --no-progress \
+    --time-limit $((${LIMIT:-570} - 75 - SECONDS)) --out $OUT/train_drill_warp 2>&1 | w train_drill_warp.log
+  echo "wall_s train.trpo drill warp $((SECONDS - t0))" | tee -a $OUT/train_drill_warp.log
   ;;
 speed)
   # Env throughput of all five objects + the C rollout (the table of issue 7), then what the tape's shared mesh
