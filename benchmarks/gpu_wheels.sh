@@ -4,8 +4,11 @@
 # warp-lang travels as its installed tree (without its CPU compiler bin/warp-clang.so, 69 MB, its examples and
 # tests: the GPU runs NVRTC), tar + xz -9: about 80 MB, in two parts. On the GPU machine, one call per part, back
 # to back (a warm machine is given back after ~30 s idle; /tmp stays while it is warm, the carried tree does not):
-#   carry [".whl", ".warp_parts/1"]:  bash benchmarks/gpu_warp.sh 1 [&& a stage that needs no warp]
-#   carry [".warp_parts/2"]:          bash benchmarks/gpu_warp.sh 2 && bash benchmarks/gpu_session.sh warp
+#   carry [".whl", ".warp_parts/1"]:               bash benchmarks/gpu_warp.sh 1 [&& a stage that needs no warp]
+#   carry [".warp_parts/2", ".warp_kcache"]:       bash benchmarks/gpu_warp.sh 2 && bash benchmarks/gpu_session.sh warp
+# .warp_kcache (MuJoCo Warp's kernels compiled for sm_90 HERE, so that the GPU does not spend ~160 s compiling them):
+#   python benchmarks/warp_kernel_cache.py   (all five objects, cubin + PTX; git-ignored; docs/physics.md)
+# Without it the chain runs as before and warp compiles on first use.
 # (2026-12-17: the zip repack was 116 MB in four parts; xz of the tree halves the calls.)
 set -euo pipefail
 cd "$(dirname "$0")/.."
