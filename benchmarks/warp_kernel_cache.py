@@ -217,7 +217,11 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 def _build(a: argparse.Namespace, build: Path) -> dict:
-    import warp
+    try:
+        import warp
+    except ImportError as e:
+        print(f"warp_kernel_cache: needs warp-lang (pip install -e '.[warp]'): {e}", file=sys.stderr)
+        raise SystemExit(2) from None
     warp.config.quiet = True
     warp.init()
     rt = warp._src.context.runtime
