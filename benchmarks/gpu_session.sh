@@ -10,6 +10,7 @@
 #   bash benchmarks/gpu_session.sh physics       # issue 17: MJX-JAX, every object, + warp drill/tape, same card
 #   bash benchmarks/gpu_session.sh learner [BUDGET_S]   # issue 18: learner variants (VARIANTS), paper preset, warp
 #   LIMIT=280 bash benchmarks/gpu_session.sh small   # issues 23, 21: adapter cost, the tape's cull
+#   LIMIT=150 bash benchmarks/gpu_session.sh adapter  # issue 23: the brax adapter's throughput alone
 #   bash benchmarks/gpu_session.sh ppo            # issue 23: brax PPO vs TRPO (BUDGET_S each), adapter cost
 #   bash benchmarks/gpu_session.sh warptrain [ENVS]  # issue 17: 100-iteration paper-preset drill run on warp
 #   LIMIT=570 bash benchmarks/gpu_session.sh warpall  # issue 17: warp throughput, every object, then the drill's paper run
@@ -23,6 +24,10 @@ if [ "${SKIP_SETUP:-0}" = 1 ]; then mkdir -p "$OUT"; else
   . benchmarks/gpu_setup.sh
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 fi; nproc
+# Warp modules in its kernel cache before the stage (benchmarks/warp_kernel_cache.py carries a prebuilt one): the
+# count after it says how many the GPU had to compile itself (0: the carried cache served every load).
+warp_binaries() { find ${WARP_CACHE_PATH:-/tmp/warp_cache} \( -name '*.sm90.cubin' -o -name '*.sm90.ptx' \) 2>/dev/null | wc -l; }
+WARP_N0=$(warp_binaries)
 w() { grep -v "^Module \|Failed to import\|^Warp \|CUDA Toolkit\|Devices:\|\"cuda:0\"\|\"cpu\"\|Kernel cache\|root/.cache\|/tmp/warp_cache" | tee -a "$OUT/$1"; }
 OBJS=${OBJS:-donut bottle hammer drill tape}
 # Physics score of every test pre-grasp (31 noisy closings of the paper's 10 s episode + drop test, as stored), one process an object, in the
@@ -117,6 +122,12 @@ small)
     --steps 20 --repeats 2 --episode-preset short --out $OUT/adapter_throughput.json 2>&1 | w adapter_throughput.log
   timeout $((${LIMIT:-280} - SECONDS)) python3 benchmarks/cull_fidelity.py --objects tape --max-pairs 48 --preset paper \
     --torques 1 --jitter 1e-6 --out $OUT/cull_tape_test_paper.json 2>&1 | w cull_tape.log
+  ;;
+adapter)
+  # Issue 23's smallest call: the brax adapter's throughput against the native env (drill, 4,096 scenes), LIMIT s.
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
+  timeout $((${LIMIT:-150} - SECONDS)) python3 benchmarks/adapter_throughput.py --objects drill --batch-sizes 4096 \
+    --steps 20 --repeats 2 --episode-preset short --out $OUT/adapter_throughput.json 2>&1 | w adapter_throughput.log
   ;;
 ppo)
   # Issue 23: brax's PPO on the adapter against our TRPO, drill, paper episode, the same training seconds each
@@ -241,6 +252,7 @@ throughput)
   ;;
 *) echo "unknown stage $1"; exit 2;;
 esac
+echo "warp kernel binaries: $WARP_N0 before the stage, $(warp_binaries) after (compiled on this machine: the difference)" | tee -a "$OUT/warp_cache.log"
 # At most 8 files come back from $OUT (device README, Limits): everything travels as one archive.
 # The compilation cache (table2all) stays a file of its own.
 ( cd "$OUT" && tar czf /tmp/session.tgz --exclude=./jax_cache.tgz . && find "$OUT" -mindepth 1 ! -name jax_cache.tgz -delete \
