@@ -45,10 +45,13 @@ def test_segment_distance_matches_brute_force():
     q2 = q2.at[20:30].set(p2[20:30])                                # the second segment a point
     q1 = q1.at[30:40].set(p1[30:40])                                # the first segment a point
     got = np.asarray(broadphase._segment_segment(p1, q1, p2, q2))
+    # 401 points along the first segment, each one's exact distance to the second (a clamped projection): an
+    # upper bound of the minimum, above it by at most half a sample step (no 401 x 401 grid of point pairs)
     t = np.linspace(0, 1, 401)
-    a = np.asarray(p1)[:, None] + t[None, :, None] * np.asarray(q1 - p1)[:, None]
-    b = np.asarray(p2)[:, None] + t[None, :, None] * np.asarray(q2 - p2)[:, None]
-    brute = np.linalg.norm(a[:, :, None] - b[:, None], axis=-1).min(axis=(1, 2))
+    a = np.asarray(p1, np.float64)[:, None] + t[None, :, None] * np.asarray(q1 - p1, np.float64)[:, None]
+    p2_, d2 = np.asarray(p2, np.float64)[:, None], np.asarray(q2 - p2, np.float64)[:, None]
+    u = np.clip(np.sum((a - p2_) * d2, -1) / np.maximum(np.sum(d2 * d2, -1), 1e-30), 0.0, 1.0)
+    brute = np.linalg.norm(a - (p2_ + u[..., None] * d2), axis=-1).min(axis=1)
     assert np.all(got <= brute + 1e-5)                     # never above the sampled minimum
     assert np.allclose(got, brute, atol=2e-2 * 2 / 400 + 1e-4)
 

@@ -54,15 +54,24 @@ o.rest_height, objects.mjcf(o), p.object_pose_in_hand(), p.split("test")
 """
 
 
-def test_env_loads_stored_assets_without_generation_code():
+@pytest.fixture(scope="module")
+def env_side_then_generator() -> dict:
+    """One interpreter (MJX's imports cost ~10 s each): `import mjx_grasp.env`, load the drill's object and
+    pre-grasps, compile its scene, record; then call the compatibility function ``pregrasps.handmade``, record."""
+    return _run(_SPY + "import mjx_grasp.env\nfrom mjx_grasp import objects, pregrasps, scene\n" + _LOAD
+                + "scene.build(o)\n"
+                + "env_side = {'ours': list(_ours), 'gen': sorted(m for m in sys.modules if m.startswith("
+                  "'mjx_grasp.gen')), 'coacd': 'coacd' in sys.modules}\n"
+                + "h = pregrasps.handmade(o)\n"
+                + "print(json.dumps({'env_side': env_side, 'after': 'mjx_grasp.gen.pregrasp_generator' in "
+                  "sys.modules, 'n': len(h)}))")
+
+
+def test_env_loads_stored_assets_without_generation_code(env_side_then_generator):
     """`import mjx_grasp.env`, load the drill's object and pre-grasps, compile its scene: no module of ours
     imports trimesh, scipy or CoACD, and nothing of mjx_grasp.gen is loaded. (mujoco.mjx itself imports trimesh
     and scipy, for its mesh preprocessing, so sys.modules has them here whatever this project does.)"""
-    got = _run(_SPY + "import mjx_grasp.env\nfrom mjx_grasp import objects, pregrasps, scene\n" + _LOAD
-               + "scene.build(o)\n"
-               + "print(json.dumps({'ours': _ours, 'gen': sorted(m for m in sys.modules if m.startswith("
-                 "'mjx_grasp.gen')), 'coacd': 'coacd' in sys.modules}))")
-    assert got == {"ours": [], "gen": [], "coacd": False}
+    assert env_side_then_generator["env_side"] == {"ours": [], "gen": [], "coacd": False}
 
 
 def test_asset_loaders_import_no_mesh_library():
@@ -77,14 +86,11 @@ def test_asset_loaders_import_no_mesh_library():
     assert got == []
 
 
-def test_generation_code_is_reached_through_the_old_names():
-    """The compatibility functions do reach the generator (and so load trimesh only when called)."""
-    got = _run(_SPY + "from mjx_grasp import objects, pregrasps\n" + _LOAD
-               + "n0 = 'mjx_grasp.gen.pregrasp_generator' in sys.modules\n"
-               + "h = pregrasps.handmade(o)\n"
-               + "print(json.dumps({'before': n0, 'after': 'mjx_grasp.gen.pregrasp_generator' in sys.modules, "
-                 "'n': len(h)}))")
-    assert got == {"before": False, "after": True, "n": 10}
+def test_generation_code_is_reached_through_the_old_names(env_side_then_generator):
+    """The compatibility functions do reach the generator (and so load trimesh only when called): not loaded
+    before ``pregrasps.handmade`` (the env-side record above), loaded by it."""
+    got = env_side_then_generator
+    assert got["env_side"]["gen"] == [] and got["after"] and got["n"] == 10
 
 
 def test_compat_functions_keep_the_generator_signatures():

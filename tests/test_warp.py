@@ -100,15 +100,15 @@ def test_env_warp_matches_jax_layout_signs_and_verdicts(rollouts):
 
 
 def test_too_small_contact_buffer_is_flagged():
+    """A one-contact buffer on closed grasps overflows and says so. (Buffers of the default size never flag on the
+    closings that touch: test_env_warp_matches_jax_layout_signs_and_verdicts, through the same ``steps``.)"""
     m, idx, states, _ = _closed_states("drill")
-    nq = m.nq
-    for contacts, expect in ((1, True), (0, False)):
-        be = backend.make(m, N_STATES, "warp", backend.WarpSizes(contacts=contacts))
-        d = jax.jit(jax.vmap(lambda q, be=be: be.forward(be.template.replace(qpos=q))))(
-            jnp.asarray(states[:, :nq], jnp.float32))
-        d = d.replace(ctrl=jnp.tile(jnp.array([1.0, 1.0, 1.0, 0.0]), (N_STATES, 1)))
-        _, inexact = jax.jit(lambda d, be=be: be.steps(d, 2))(d)
-        assert bool(np.any(np.asarray(inexact))) == expect, contacts
+    be = backend.make(m, N_STATES, "warp", backend.WarpSizes(contacts=1))
+    ctrl = jnp.tile(jnp.array([1.0, 1.0, 1.0, 0.0]), (N_STATES, 1))
+    # forward and two steps as one program (one compile)
+    inexact = jax.jit(lambda q: be.steps(jax.vmap(lambda q: be.forward(be.template.replace(qpos=q)))(q)
+                                         .replace(ctrl=ctrl), 2)[1])(jnp.asarray(states[:, :m.nq], jnp.float32))
+    assert np.any(np.asarray(inexact))
 
 
 def test_bad_impl_is_a_clear_error(monkeypatch):
