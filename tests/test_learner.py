@@ -127,9 +127,10 @@ def test_asymmetric_critic_inputs_never_reach_the_policy():
                                critic_normaliser=state.critic_normaliser)
         return jnp.sum(traj.actions), jnp.sum(traj.values) + jnp.sum(traj.last_value)
 
-    d_actions = jax.grad(lambda d: outputs(d, zeros)[0])(zeros)
-    d_values = jax.grad(lambda d: outputs(d, zeros)[1])(zeros)
-    e_actions = jax.grad(lambda e: outputs(zeros, e)[0])(zeros)
+    # the three gradients as one program (one compile, not three op-by-op traces)
+    d_actions, d_values, e_actions = jax.jit(lambda z: (jax.grad(lambda d: outputs(d, z)[0])(z),
+                                                        jax.grad(lambda d: outputs(d, z)[1])(z),
+                                                        jax.grad(lambda e: outputs(z, e)[0])(z)))(zeros)
     np.testing.assert_array_equal(d_actions, 0.0)       # no action depends on the critic's inputs
     assert np.abs(d_values).max() > 1e-3                 # while the values do (the check is not vacuous)
     assert np.abs(e_actions).max() > 1e-3                # and the actions on the policy's observation

@@ -1,9 +1,10 @@
 """Data-parallel training (train/sharding.py): 1 device and 4 devices give the same training to float tolerance.
 
 Several devices on a CPU need `XLA_FLAGS=--xla_force_host_platform_device_count=4` before jax is imported, and
-conftest (like every other test module) has imported it already: the multi-device runs are subprocesses. The
-1-device and the 4-device run of a case are two processes started together (XLA compiles on about one core,
-and this machine has two), each with the same 4 host devices, the 1-device run on a mesh of the first.
+conftest (like every other test module) has imported it already: the 4-device runs are one subprocess (this file
+run as a script), which runs every selected case in one interpreter (a fresh one costs ~10 s of imports). The
+1-device reference runs in the test process meanwhile, on its one CPU device (until 2026-12-17 it was a second
+subprocess on a mesh of the first of 4 host devices: a 1-device program either way), so the two compile at once.
 """
 
 from __future__ import annotations
@@ -13,65 +14,71 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
-from train import cli, sharding
+from train import cli, sharding, trpo
 from train.toy_env import PointMassEnv
 
 REPO = Path(__file__).resolve().parents[1]
 DEVICES = 4
+GRASP_TEST = "test_grasp_env_training_same_on_1_and_4_devices"
 
-_PRELUDE = """
-import sys
-import jax
-import numpy as np
-from train import sharding, trpo
-assert jax.device_count() == 4, jax.devices()
-n, out = int(sys.argv[1]), sys.argv[2]
-result = {}
 
-def keep(state, history):
+def _keep(state, history, compiles_before: int) -> dict[str, np.ndarray]:
+    result = {}
     for path, leaf in jax.tree_util.tree_flatten_with_path(state)[0]:
         result["state" + jax.tree_util.keystr(path)] = np.asarray(leaf)
     for name, v in history.items():
         result["history/" + name] = v
-    # The learner state goes back replicated, so every later call hits the same compiled iteration.
-    result["compiles"] = np.asarray(trpo.run_iterations._cache_size())
-"""
-
-# Toy env, two runs of 8 envs on 4 devices: each run is split over two devices (its means are all-reduces) and
-# the runs live on different devices. One compile of the iteration per process.
-TOY = _PRELUDE + """
-from train.toy_env import PointMassEnv
-env = PointMassEnv(num_envs=16, episode_length=8)
-state, history = trpo.train(env, trpo.TRPOConfig(), num_runs=2, seed=7, iterations=3, mesh=sharding.make_mesh(n))
-keep(state, history)
-senv = sharding.shard_env(PointMassEnv(num_envs=16, episode_length=8), sharding.make_mesh(n))
-obs = jax.jit(senv.reset)(jax.random.PRNGKey(0)).obs  # [B, D], B / n rows a device
-result["reset_obs_shard_rows"] = np.asarray([s.data.shape[0] for s in obs.addressable_shards])
-result["auto_devices"] = np.asarray([sharding.auto_num_devices(16), sharding.auto_num_devices(6),
-                                     sharding.auto_num_devices(8, groups=2)])
-for batch, runs in ((6, 1), (12, 3)):  # 6 envs over 4 devices; 3 runs of 4 envs over 4 devices (3 envs each)
-    try:
-        trpo.train(PointMassEnv(num_envs=batch), trpo.TRPOConfig(), num_runs=runs, iterations=1,
-                   mesh=sharding.make_mesh(4))
-    except ValueError as e:
-        result[f"error_{batch}_{runs}"] = np.asarray(str(e))
-np.savez(out, **result)
-"""
-
-# The grasp env (MJX), tiny preset: one compile of the whole iteration per process, 20-60 s on this CPU.
-GRASP = _PRELUDE + """
-import mjx_grasp
-env = mjx_grasp.make_env(("donut",), preset="tiny", num_envs=4)
-state, history = trpo.train(env, trpo.TRPOConfig(), seed=0, iterations=2, mesh=sharding.make_mesh(n))
-keep(state, history)
-np.savez(out, **result)
-"""
+    # The learner state goes back replicated, so every later call hits the same compiled iteration: the run
+    # adds one entry to the iteration's jit cache (counted from before it: a process may run several cases).
+    result["compiles"] = np.asarray(trpo.run_iterations._cache_size() - compiles_before)
+    return result
 
 
-def _start(script: str, n: int, out: Path) -> subprocess.Popen:
+def _toy_case(mesh: jax.sharding.Mesh) -> dict[str, np.ndarray]:
+    """Toy env, two runs of 8 envs: on 4 devices each run is split over two devices (its means are
+    all-reduces) and the runs live on different devices. One compile of the iteration."""
+    before = trpo.run_iterations._cache_size()
+    env = PointMassEnv(num_envs=16, episode_length=8)
+    state, history = trpo.train(env, trpo.TRPOConfig(), num_runs=2, seed=7, iterations=3, mesh=mesh)
+    result = _keep(state, history, before)
+    senv = sharding.shard_env(PointMassEnv(num_envs=16, episode_length=8), mesh)
+    obs = jax.jit(senv.reset)(jax.random.PRNGKey(0)).obs  # [B, D], B / n rows a device
+    result["reset_obs_shard_rows"] = np.asarray([s.data.shape[0] for s in obs.addressable_shards])
+    if jax.device_count() == DEVICES:   # what only a 4-device process can tell
+        result["auto_devices"] = np.asarray([sharding.auto_num_devices(16), sharding.auto_num_devices(6),
+                                             sharding.auto_num_devices(8, groups=2)])
+        for batch, runs in ((6, 1), (12, 3)):  # 6 envs over 4 devices; 3 runs of 4 envs over 4 devices (3 each)
+            try:
+                trpo.train(PointMassEnv(num_envs=batch), trpo.TRPOConfig(), num_runs=runs, iterations=1,
+                           mesh=sharding.make_mesh(DEVICES))
+            except ValueError as e:
+                result[f"error_{batch}_{runs}"] = np.asarray(str(e))
+    return result
+
+
+def _grasp_case(mesh: jax.sharding.Mesh) -> dict[str, np.ndarray]:
+    """The grasp env (MJX), tiny preset: one compile of the whole iteration, 20-60 s on this CPU."""
+    import mjx_grasp
+
+    before = trpo.run_iterations._cache_size()
+    env = mjx_grasp.make_env(("donut",), preset="tiny", num_envs=4)
+    state, history = trpo.train(env, trpo.TRPOConfig(), seed=0, iterations=2, mesh=mesh)
+    return _keep(state, history, before)
+
+
+CASES = {"toy": _toy_case, "grasp": _grasp_case}
+
+
+@pytest.fixture(scope="module")
+def four_devices(request, tmp_path_factory):
+    """The selected cases on a mesh of 4 devices, in one subprocess started at once: ``wait() -> {case: dict}``."""
+    names = ["toy"] + (["grasp"] if any(item.name == GRASP_TEST for item in request.session.items) else [])
+    tmp = tmp_path_factory.mktemp("sharding")
+    out, log = tmp / "four.npz", tmp / "four.log"
     env = dict(os.environ)
     env.update(
         XLA_FLAGS=f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={DEVICES}".strip(),
@@ -81,17 +88,24 @@ def _start(script: str, n: int, out: Path) -> subprocess.Popen:
         JAX_COMPILATION_CACHE_DIR=str(REPO / ".jax_cache"),
         JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1",
     )
-    return subprocess.Popen([sys.executable, "-c", script, str(n), str(out)], env=env, cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # its output to a file, not a pipe: nothing reads it while this process computes the reference
+    with open(log, "w") as f:
+        proc = subprocess.Popen([sys.executable, __file__, str(out), *names], env=env, cwd=REPO, stdout=f,
+                                stderr=subprocess.STDOUT)
+    results = {}
 
-
-def _run_pair(script: str, tmp_path: Path, timeout: float) -> tuple[dict, dict]:
-    """The script on a mesh of 1 and of 4 devices, at once; returns both result dicts."""
-    procs = {n: _start(script, n, tmp_path / f"n{n}.npz") for n in (1, DEVICES)}
-    for n, p in procs.items():
-        log, _ = p.communicate(timeout=timeout)
-        assert p.returncode == 0, f"{n} device(s):\n{log[-4000:]}"
-    return tuple(dict(np.load(tmp_path / f"n{n}.npz")) for n in (1, DEVICES))
+    def wait() -> dict[str, dict[str, np.ndarray]]:
+        if not results:
+            proc.wait(timeout=900)
+            assert proc.returncode == 0, f"{DEVICES} devices:\n{log.read_text()[-4000:]}"
+            flat = dict(np.load(out))
+            for name in names:
+                results[name] = {k.split("/", 1)[1]: v for k, v in flat.items() if k.split("/", 1)[0] == name}
+        return results
+    yield wait
+    if proc.poll() is None:   # a test failed before waiting: do not leave the subprocess running
+        proc.kill()
+        proc.wait()
 
 
 def _assert_close(one: dict, many: dict, prefix: str, tol: float) -> None:
@@ -110,11 +124,13 @@ def _assert_close(one: dict, many: dict, prefix: str, tol: float) -> None:
 TOL = 1e-3
 
 
-def test_toy_training_same_on_1_and_4_devices(tmp_path):
-    one, four = _run_pair(TOY, tmp_path, timeout=300)
+def test_toy_training_same_on_1_and_4_devices(four_devices):
+    one = _toy_case(sharding.make_mesh(1))
+    four = four_devices()["toy"]
     _assert_close(one, four, "state", TOL)
     _assert_close(one, four, "history/", TOL)
-    assert int(four["compiles"]) == int(one["compiles"]) == 1
+    # One compile on 4 devices; in this process at most one (an earlier test may have compiled the same program).
+    assert int(four["compiles"]) == 1 and int(one["compiles"]) <= 1
     # Not vacuous: the runs took steps and differ from each other.
     assert four["history/accepted"].mean() > 0.5
     kernel = four["state.policy.mean[0].kernel"]
@@ -127,8 +143,9 @@ def test_toy_training_same_on_1_and_4_devices(tmp_path):
 
 
 @pytest.mark.slow
-def test_grasp_env_training_same_on_1_and_4_devices(tmp_path):
-    one, four = _run_pair(GRASP, tmp_path, timeout=400)
+def test_grasp_env_training_same_on_1_and_4_devices(four_devices):
+    one = _grasp_case(sharding.make_mesh(1))
+    four = four_devices()["grasp"]
     _assert_close(one, four, "state", TOL)
     _assert_close(one, four, "history/", TOL)
     assert int(four["compiles"]) == 1
@@ -168,3 +185,10 @@ def test_cli_devices_flag_is_checked(argv, message, capsys):
         cli.main(["--objects", "donut", "--preset", "tiny", "--out", "/nonexistent/never-written"] + argv)
     assert e.value.code == 2
     assert message in capsys.readouterr().err
+
+
+if __name__ == "__main__":   # the 4-device subprocess of ``four_devices``: python tests/test_sharding.py OUT CASE...
+    assert jax.device_count() == DEVICES, jax.devices()
+    _out, *_names = sys.argv[1:]
+    _mesh = sharding.make_mesh(DEVICES)
+    np.savez(_out, **{f"{name}/{k}": v for name in _names for k, v in CASES[name](_mesh).items()})
