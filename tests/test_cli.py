@@ -2,6 +2,7 @@
 --resume without a checkpoint, a damaged pre-grasp file, the help text, a quiet import. End-to-end trainings
 (outputs, resume, fall-back, a user's mesh) are in test_reliability.py."""
 
+import ast
 import json
 import os
 import subprocess
@@ -172,15 +173,16 @@ def test_import_prints_nothing_without_warp():
     """Issue 20: `import mjx_grasp` printed "Failed to import warp" twice (mujoco.mjx, warp not installed)."""
     hide_warp = "import sys; sys.modules['warp'] = None; "     # as if warp were not installed
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    control = subprocess.run([sys.executable, "-c", hide_warp + "import mujoco.mjx"], capture_output=True,
-                             text=True, env=env, timeout=120)
-    assert "Failed to import warp" in control.stdout    # the message this test is about does come from mjx
     ours = subprocess.run([sys.executable, "-c", hide_warp + "import mjx_grasp, sys; "
-                           "print(len(mjx_grasp.WARP_IMPORT_MESSAGES), file=sys.stderr)"],
+                           "print(repr(mjx_grasp.WARP_IMPORT_MESSAGES), file=sys.stderr)"],
                           capture_output=True, text=True, env=env, timeout=120)
     assert ours.returncode == 0, ours.stderr
-    assert ours.stdout == "" and "Failed to import" not in ours.stderr, (ours.stdout, ours.stderr)
-    assert ours.stderr.strip().splitlines()[-1] == "2"     # both lines were seen, and held back
+    *rest, last = ours.stderr.strip().splitlines()
+    assert ours.stdout == "" and not any("Failed to import" in x for x in rest), (ours.stdout, ours.stderr)
+    # Both lines did come from mujoco.mjx's import (held back only from its stdout: the messages this test is
+    # about, so no control run of a bare `import mujoco.mjx` is needed).
+    held = ast.literal_eval(last)
+    assert sorted(m.split(":")[0] for m in held) == ["Failed to import mujoco_warp", "Failed to import warp"], held
 
 
 def test_make_env_says_how_to_use_an_object_model():
