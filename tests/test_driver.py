@@ -58,25 +58,21 @@ def test_cli_and_experiments_train_the_same_through_the_driver(tmp_path, monkeyp
     assert a.read_bytes() == b.read_bytes()
 
 
-def test_learner_imports_no_command_and_no_grasp_env(tmp_path):
+def test_learner_and_experiment_library_import_no_command(tmp_path):
     """Importing the learner, and writing a checkpoint (its uses of mjx_grasp: the stdlib-only mjx_grasp.io and
-    the jax-only rollout helper mjx_grasp.acting), loads no command, no grasp env and no MuJoCo."""
+    the jax-only rollout helper mjx_grasp.acting), loads no command, no grasp env and no MuJoCo; importing the
+    experiment library after it loads neither command (one fresh interpreter for both: ~10 s of imports each)."""
     code = ("import sys, numpy as np, train.trpo, train.networks, train.normalize, train.cg; "
             "from train import checkpoint; "
             f"checkpoint.save({str(tmp_path)!r}, 1, {{'w': np.zeros(3)}}); "
             "bad = sorted(m for m in sys.modules if (m.startswith('mjx_grasp') and m not in ('mjx_grasp', "
             "'mjx_grasp.io', 'mjx_grasp.acting')) or m.split('.')[0] == 'mujoco' or m in "
             "('train.cli', 'train.run', 'train.experiments', 'train.experiments.cli', 'train.config')); "
-            "print(bad)")
+            "print(bad); "
+            "import train.experiments; print('train.experiments.cli' in sys.modules, 'train.cli' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120,
                        env={**os.environ, "JAX_PLATFORMS": "cpu"})
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "[]"
-
-
-def test_experiment_library_imports_no_command():
-    code = "import sys, train.experiments; print('train.experiments.cli' in sys.modules, 'train.cli' in sys.modules)"
-    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120,
-                       env={**os.environ, "JAX_PLATFORMS": "cpu"})
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == ["False", "False"]
+    learner, experiments = r.stdout.strip().splitlines()[-2:]
+    assert learner == "[]"
+    assert experiments.split() == ["False", "False"]
