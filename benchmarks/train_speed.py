@@ -21,7 +21,7 @@ import jax
 import numpy as np
 
 from mjx_grasp import make_env
-from train import trpo
+from train import sharding, trpo
 
 from throughput import device_description, peak_memory_bytes  # noqa: E402  (same folder)
 
@@ -59,6 +59,12 @@ def main(argv: list[str] | None = None) -> dict:
     state = jax.device_put(trpo.init_state(env, config), jax.devices()[0])
     keys = jax.random.split(jax.random.PRNGKey(0), 3)[None]
 
+    # The fused iteration as trpo.train runs it: run_iterations(..., 1) on the env placed on a 1-device mesh, and
+    # first, as a training does (the same program as a training's, so that a training of the same env and config
+    # hits its compile cache entry: traced after the pieces below, it compiled to another program).
+    mesh = sharding.make_mesh(1)
+    _, c_it, t_it = _timed(trpo.run_iterations, sharding.shard_env(env, mesh), config, sharding.replicate(state, mesh),
+                           1, repeats=a.repeats)
     roll = jax.jit(trpo.rollout, static_argnums=0)
     prep = jax.jit(trpo.prepare_batch, static_argnums=0)
     upd = jax.jit(trpo.policy_update, static_argnums=0)
@@ -68,8 +74,6 @@ def main(argv: list[str] | None = None) -> dict:
     (norm, batch, _), c_prep, t_prep = _timed(prep, config, state.normaliser, traj, repeats=a.repeats)
     _, c_upd, t_upd = _timed(upd, config, state.policy, norm, batch, repeats=a.repeats)
     _, c_fit, t_fit = _timed(fit, config, state.value, state.vf_opt_state, norm, batch, keys[:, 2], repeats=a.repeats)
-    it = jax.jit(trpo.iteration, static_argnums=(0, 1))
-    _, c_it, t_it = _timed(it, env, config, state, repeats=a.repeats)
     steps = env.num_envs * (env.episode_length + 2 * env.cfg.drop_steps)
     parts = {"rollout": t_roll, "prepare": t_prep, "policy_update (grad+CG+line search)": t_upd, "value_fit": t_fit}
     total = sum(parts.values())
