@@ -3,9 +3,14 @@ exact resume after a kill -9, the fall-back past damaged checkpoints (bit-identi
 failed resumes that change nothing, and a user's mesh file trained through `python -m train.trpo --mesh`.
 
 Every training here but the mesh's shares one compiled program (the same env, config and sizes; the persistent
-compilation cache of conftest.py serves the later calls)."""
+compilation cache of conftest.py serves the later calls). It is the GPU mode at tiny size with baselines' learner
+(sampling the train split, evaluated on the first 16 test pre-grasps): the same training program as
+test_driver.py's and benchmarks/train_speed.py's fused iteration (one cache key, checked), so that whichever of
+the three files compiles it first serves the others from the cache their pytest-xdist workers share. The mesh
+trains in the CPU demo's mode (a few fixed pre-grasps, evaluated on those)."""
 
 import csv
+import dataclasses
 import json
 import os
 import shutil
@@ -22,10 +27,10 @@ from train import checkpoint as ckpt
 from train import cli
 from train.run import fixed_ids
 
-# The CPU demo's mode at tiny size: 2 fixed pre-grasps (the donut's best-scored), 2 envs each, evaluated on those
-# same 2 (the mesh test below covers the other mode: sampling the train split, evaluating on the test split).
+# Sampling the train split, evaluated on the first 16 test pre-grasps, with baselines' learner (the mesh test below
+# covers the other mode: 2 fixed pre-grasps, evaluated on those).
 TINY = ["--objects", "donut", "--preset", "tiny", "--num-envs", "4", "--no-progress", "--checkpoint-every", "1",
-        "--fixed-pregrasps", "2"]
+        "--fixed-pregrasps", "0", "--trpo-preset", "baselines", "--max-kl", "0.001", "--eval-max", "16"]
 RESULTS = ("args.json", "metrics.csv", "eval.json", "eval.md", "summary.json")
 _REPO = Path(__file__).resolve().parents[1]
 
@@ -76,7 +81,7 @@ def _assert_same_run(a: Path, b: Path, summary_a: dict, summary_b: dict) -> None
     assert json.loads((b / "eval.json").read_text()) == json.loads((a / "eval.json").read_text())
     missing = set(summary_a) - set(summary_b)
     assert not missing, f"the resumed run's summary lacks {missing}"
-    for k in ("fixed", "fixed_untrained", "iterations_done", "first_train_success", "final_train_success"):
+    for k in ("test", "test_untrained", "iterations_done", "first_train_success", "final_train_success"):
         assert summary_b[k] == summary_a[k], k
     assert json.loads((b / "summary.json").read_text()).keys() >= summary_a.keys()
 
@@ -91,22 +96,31 @@ def test_outputs_of_a_run(full):
     assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
     assert {"wall_s", "step_s", "success", "episode_return", "kl", "env/reward/drop/last"} <= set(rows[0])
     (res,) = json.loads((out / "eval.json").read_text())
-    assert res["object"] == "donut" and res["n"] == 2 and res["split"] == "fixed"   # the 2 it trained on
+    assert res["object"] == "donut" and res["n"] == 16 and res["split"] == "test"   # --eval-max 16
     assert 0 <= res["ci95_low"] <= res["success_rate"] <= res["ci95_high"] <= 1 and 0 <= res["contacts"] <= 9
-    (before,) = summary["fixed_untrained"]   # the untrained policy on the same pre-grasps: "before -> after"
+    (before,) = summary["test_untrained"]   # the untrained policy on the same pre-grasps: "before -> after"
     assert before["n"] == res["n"] and before["object"] == res["object"]
-    assert summary["iterations_done"] == 3
+    assert summary["iterations_done"] == 3 and summary["eval_on"] == "test pre-grasps (first 16 per object only)"
+
+
+def test_fixed_pregrasps_are_the_best_scored_ones():
+    """--fixed-pregrasps N: the N pre-grasps of highest stored physics score, or the first N train ones of a set
+    with fewer scores (a user's mesh: the mesh run below); picked without training."""
     from mjx_grasp import pregrasps
+    from train.run import fixed_description
 
     donut = pregrasps.load("donut")
     chosen = fixed_ids(donut, 2)
     if np.isfinite(donut.score).sum() >= 2:     # the two best physics scores of the set
         np.testing.assert_array_equal(np.sort(donut.score[chosen]),
                                       np.sort(donut.score[np.isfinite(donut.score)])[-2:])
-        assert "fixed pre-grasps with the highest stored physics score" in summary["eval_on"]
+        assert fixed_description(donut, 2) == "2 fixed pre-grasps with the highest stored physics score"
     else:                                       # an unscored set (regenerated, not yet scored): the first train
         np.testing.assert_array_equal(chosen, donut.split("train")[:2])
-        assert "the first 2 train pre-grasps" in summary["eval_on"]
+        assert fixed_description(donut, 2) == "the first 2 train pre-grasps"
+    unscored = dataclasses.replace(donut, score=np.full_like(donut.score, np.nan))
+    np.testing.assert_array_equal(fixed_ids(unscored, 3), donut.split("train")[:3])
+    assert fixed_description(unscored, 3) == "the first 3 train pre-grasps"
 
 
 def test_results_files_have_normal_modes(full):
@@ -237,7 +251,8 @@ def test_bad_meshes_are_refused_before_mass_properties(tmp_path, monkeypatch, ca
 
 
 def test_mesh_file_to_trained_policy(tmp_path):
-    """The documented path from a user's mesh file to a trained policy, and the same objects in the Python API."""
+    """The documented path from a user's mesh file to a trained policy in the CPU demo's mode (2 fixed pre-grasps,
+    2 envs each, evaluated on those same 2 before and after), and the same objects in the Python API."""
     import trimesh
 
     from mjx_grasp import make_env, objects, pregrasps
@@ -245,12 +260,15 @@ def test_mesh_file_to_trained_policy(tmp_path):
     mesh = _write_obj(tmp_path / "can.obj", trimesh.creation.cylinder(radius=0.03, height=0.1, sections=16))
     out = tmp_path / "run"
     summary = cli.main(["--mesh", str(mesh), "--mass", "0.2", "--mesh-pregrasps", "8", "--preset", "tiny",
-                        "--num-envs", "4", "--iterations", "1", "--fixed-pregrasps", "0", "--no-progress",
+                        "--num-envs", "4", "--iterations", "1", "--fixed-pregrasps", "2", "--no-progress",
                         "--out", str(out)])
     assert summary["objects"] == ["can"] and summary["iterations_done"] == 1
     assert summary["mesh"] == {"file": str(mesh), "mass": 0.2, "pregrasps": 8, "train": 6, "test": 2}
-    (res,) = summary["test"]
-    assert res["object"] == "can" and res["n"] == 2 and res["split"] == "test"   # its own unseen pre-grasps
+    (res,), (before,) = summary["fixed"], summary["fixed_untrained"]
+    assert res["object"] == "can" and res["n"] == 2 and res["split"] == "fixed"   # the 2 it trained on
+    assert (before["object"], before["n"], before["split"]) == ("can", 2, "fixed")
+    # a mesh's set has no physics scores: its first 2 train pre-grasps
+    assert "the first 2 train pre-grasps" in summary["eval_on"]
     assert ckpt.latest(out / "checkpoints") is not None
     model = objects.load_mesh_model(out / "object")
     pset = pregrasps.load("can", out / "pregrasps")
