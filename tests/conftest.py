@@ -28,16 +28,16 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 # CPU seconds (user + sys, subprocesses included) each heavy file takes alone on the 2-core CPU with a cold cache
-# and XLA's fast-compile mode, measured one file at a time on 2026-12-17 (after that day's cuts;
-# the machine shared with another job, so good to about 10 %), before XLA:CPU's fast-compile preset above, which
-# then cut 2-18 % a file (test_reliability 307, test_benchmarks 306, test_sharding 190, test_env 103).
+# and both fast-compile settings above, measured one file at a time on 2026-12-17 (thirteenth session, after its
+# cuts; the machine shared with other jobs, so good to about 10 %; test_trpo and test_env scaled from the day's
+# earlier figures).
 # pytest-xdist hands out whole files (`--dist loadfile`) in collection order when run with
 # `--no-loadscope-reorder` (.ci/run): the heaviest first, so that no long file starts last on one worker while
 # the other idles (its default orders files by their number of tests, which put these last).
-_FILE_SECONDS = {"test_reliability.py": 338, "test_benchmarks.py": 320, "test_ppo.py": 292,
-                 "test_experiments.py": 239, "test_sharding.py": 195, "test_broadphase.py": 178, "test_learner.py": 174,
-                 "test_warp.py": 164, "test_baselines.py": 137, "test_trpo.py": 134, "test_env.py": 126,
-                 "test_render.py": 116, "test_driver.py": 86}
+_FILE_SECONDS = {"test_benchmarks.py": 285, "test_reliability.py": 280, "test_ppo.py": 252,
+                 "test_experiments.py": 206, "test_learner.py": 165, "test_sharding.py": 160, "test_baselines.py": 140,
+                 "test_broadphase.py": 136, "test_warp.py": 134, "test_trpo.py": 110, "test_env.py": 103,
+                 "test_render.py": 96, "test_driver.py": 65}
 
 
 def pytest_collection_modifyitems(config, items):
