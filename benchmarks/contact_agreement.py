@@ -14,9 +14,7 @@ of states within 5 %. Physics is the same algorithm on any device, so a CPU run 
 from __future__ import annotations
 
 import argparse
-import json
 import platform
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -24,6 +22,7 @@ import mujoco
 import numpy as np
 
 from mjx_grasp import OBJECTS, backend, contacts, objects, pregrasps, scene
+from mjx_grasp.io import write_json
 
 
 def closed_states(name: str, num: int, times: list[float]):
@@ -103,8 +102,7 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"| {name} | {impl} | {row['states']} | {100 * row['median']:.1f} % | {100 * row['p90']:.1f} % | "
                   f"{100 * row['max']:.1f} % | {100 * row['within_5pct']:.0f} % | {row['inexact']} |", flush=True)
     if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(json.dumps(out, indent=1))
+        write_json(a.out, out, indent=1)   # atomic; makes the folder
     return out
 
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 from pathlib import Path
 
 import mujoco
@@ -21,6 +20,7 @@ import numpy as np
 
 from benchmarks.contact_agreement import backend_forces, closed_states
 from mjx_grasp import contacts
+from mjx_grasp.io import write_json
 
 
 def converged(m: mujoco.MjModel) -> mujoco.MjModel:
@@ -92,8 +92,7 @@ def main(argv: list[str] | None = None) -> dict:
                   f"{100 * r['warpconv_vs_cconv']:.1f} % |", flush=True)
         record[name] = rows
     if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(json.dumps(record, indent=1))
+        write_json(a.out, record, indent=1)   # atomic; makes the folder
     return record
 
 
