@@ -30,6 +30,11 @@ warp_binaries() { find ${WARP_CACHE_PATH:-/tmp/warp_cache} \( -name '*.sm90.cubi
 WARP_N0=$(warp_binaries)
 w() { grep -v "^Module \|Failed to import\|^Warp \|CUDA Toolkit\|Devices:\|\"cuda:0\"\|\"cpu\"\|Kernel cache\|root/.cache\|/tmp/warp_cache" | tee -a "$OUT/$1"; }
 OBJS=${OBJS:-donut bottle hammer drill tape}
+# Issue 23: the brax adapter's throughput against the native env (drill, 4,096 scenes), cut at $1 s.
+adapter_cost() {
+  timeout $1 python3 benchmarks/adapter_throughput.py --objects drill --batch-sizes 4096 --steps 20 --repeats 2 \
+    --episode-preset short --out $OUT/adapter_throughput.json 2>&1 | w adapter_throughput.log
+}
 # Physics score of every test pre-grasp (31 noisy closings of the paper's 10 s episode + drop test, as stored), one process an object, in the
 # background beside anything already started; waits for all, then brings the scored pre-grasp files back.
 score_pass() {
@@ -118,16 +123,14 @@ small)
   # Least device time (issues 23 and 21): the brax adapter's throughput against the native env, then the tape's
   # cull (K = 48) against every pair on the rebuilt tape (paper episode, all test pre-grasps), until LIMIT s.
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
-  timeout $((${LIMIT:-280} * 2 / 5 - SECONDS)) python3 benchmarks/adapter_throughput.py --objects drill --batch-sizes 4096 \
-    --steps 20 --repeats 2 --episode-preset short --out $OUT/adapter_throughput.json 2>&1 | w adapter_throughput.log
+  adapter_cost $((${LIMIT:-280} * 2 / 5 - SECONDS))
   timeout $((${LIMIT:-280} - SECONDS)) python3 benchmarks/cull_fidelity.py --objects tape --max-pairs 48 --preset paper \
     --torques 1 --jitter 1e-6 --out $OUT/cull_tape_test_paper.json 2>&1 | w cull_tape.log
   ;;
 adapter)
   # Issue 23's smallest call: the brax adapter's throughput against the native env (drill, 4,096 scenes), LIMIT s.
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
-  timeout $((${LIMIT:-150} - SECONDS)) python3 benchmarks/adapter_throughput.py --objects drill --batch-sizes 4096 \
-    --steps 20 --repeats 2 --episode-preset short --out $OUT/adapter_throughput.json 2>&1 | w adapter_throughput.log
+  adapter_cost $((${LIMIT:-150} - SECONDS))
   ;;
 ppo)
   # Issue 23: brax's PPO on the adapter against our TRPO, drill, paper episode, the same training seconds each
@@ -135,8 +138,7 @@ ppo)
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
   timeout $((${LIMIT:-575} - 90 - SECONDS)) python3 benchmarks/ppo_vs_trpo.py --object drill --preset paper \
     --budget-s ${BUDGET_S:-120} --eval-every-s $((${BUDGET_S:-120} / 3)) --out $OUT/ppo_vs_trpo 2>&1 | w ppo_vs_trpo.log
-  timeout $((${LIMIT:-575} - SECONDS)) python3 benchmarks/adapter_throughput.py --objects drill --batch-sizes 4096 \
-    --steps 20 --repeats 2 --episode-preset short --out $OUT/adapter_throughput.json 2>&1 | w adapter_throughput.log
+  adapter_cost $((${LIMIT:-575} - SECONDS))
   ;;
 learner)
   # Issue 18: learner variants on the drill, paper preset, for the same training seconds each (default: today's
