@@ -3,9 +3,9 @@
 A region says how the pre-grasp generator draws a candidate (`pregrasp_generator`): on which part of the
 surface, with which roll and spread, how far from the surface, and which of the object's pieces the closing
 fingers must end on (the reach check's region rule). Regions are drawn in proportion to their weights, so the
-mix of a set is a choice, not an accident of surface area. The drill's, hammer's and tape's weights are calibrated
-so that the sets' P>0.5 and CT land near the paper's figures (docs/assets.md, section 7); the donut's and the
-bottle's are the first, planner-like choice. Object frame (origin at the COM, metres, degrees
+mix of a set is a choice, not an accident of surface area. The drill's, hammer's, tape's and bottle's weights are
+calibrated so that the sets' P>0.5 and CT land near the paper's figures (docs/assets.md, section 7); the donut's
+are the first, planner-like choice. Object frame (origin at the COM, metres, degrees
 where named so); the regions are built from the object's own pieces, by name, so they follow the recipes.
 Why these regions, rolls and spreads: docs/assets.md, "Objects and pre-grasps like the paper's (issue 21)".
 """
@@ -89,14 +89,14 @@ def _bottle(obj: ObjectModel) -> tuple[Region, ...]:
     side = (-0.3, 0.3)
     return (
         # wrap grasps: the body between finger 3 and fingers 1/2, which needs the roll aligned and the spread small
-        Region("body_side", 0.35, "surface", ("body",), (0.0, 15.0), "align_x", Z, psi_deg=10.0,
+        Region("body_side", 0.38, "surface", ("body",), (0.0, 15.0), "align_x", Z, psi_deg=10.0,
                band=(b0 + 0.03, b1 - 0.02), normal_dot=side),
-        Region("neck_side", 0.20, "surface", ("neck",), (0.0, 45.0), "align_x", Z, psi_deg=30.0,
+        Region("neck_side", 0.10, "surface", ("neck",), (0.0, 45.0), "align_x", Z, psi_deg=30.0,
                normal_dot=side),
-        Region("shoulder", 0.10, "surface", ("shoulder",), (0.0, 30.0), "align_x", Z, psi_deg=30.0),
+        Region("shoulder", 0.32, "surface", ("shoulder",), (0.0, 30.0), "align_x", Z, psi_deg=30.0),
         # onto the cap from above / the bottom from below: the fingers close around the neck / the body's foot
-        Region("top", 0.20, "surface", ("neck", "shoulder"), (30.0, 90.0), normal_dot=(0.9, 1.0)),
-        Region("bottom", 0.15, "surface", ("body",), (30.0, 90.0), normal_dot=(-1.0, -0.9)),
+        Region("top", 0.10, "surface", ("neck", "shoulder"), (30.0, 90.0), normal_dot=(0.9, 1.0)),
+        Region("bottom", 0.10, "surface", ("body",), (30.0, 90.0), normal_dot=(-1.0, -0.9)),
     )
 
 
