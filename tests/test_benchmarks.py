@@ -135,3 +135,18 @@ def test_adapter_throughput_table_compares_with_native():
     md = adapter_throughput.table(rows).splitlines()
     assert md[2].split("|")[7].strip() == "1.00x" and md[3].split("|")[7].strip() == "0.75x"
     assert md[4].split("|")[7].strip() == "-"       # no native row in that mode: no ratio
+
+
+def test_learner_variant_names_build_their_configs():
+    import learner_variants as lv
+
+    base = lv.trpo.PRESETS["learner"]
+    assert lv.parse_variant("learner") == (lv.BASE_ENVS, base)
+    envs, c = lv.parse_variant("learner_vf3_e64")
+    assert envs == 64 and c.vf_epochs == 3 and c.vf_lr == base.vf_lr and c.normalize_value_targets
+    envs, c = lv.parse_variant("baselines_kl0.01")
+    assert c.max_kl == 0.01 and not c.normalize_value_targets and c.vf_epochs == lv.trpo.PRESETS["baselines"].vf_epochs
+    assert lv.parse_variant("rawfit")[1].vf_lr == lv.trpo.PRESETS["baselines"].vf_lr
+    for bad, message in (("vf0", "value epoch"), ("klx", "bad max_kl"), ("spoon", "unknown token")):
+        with pytest.raises(ValueError, match=message):
+            lv.parse_variant(bad)
