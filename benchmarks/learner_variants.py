@@ -22,6 +22,7 @@ envs a policy:
     hold          mean_last_action on: the episode's last action (the one the drop test holds) is the mean
     rawfit        baselines' value fit: raw targets, 3 epochs at Adam 3e-4
     vf<N>         N value epochs an iteration (each vf_num_minibatches Adam steps), e.g. vf3
+    vlr<x>        the value net's Adam learning rate x, e.g. vlr3e-4
 Default --variants: the one-axis grid around `learner`: envs 256 / 1024 / 4096, max_kl 0.01 / 0.03 / 0.1,
 plain vs asymmetric critic, hold-mean on / off, and baselines' fit.
 
@@ -73,6 +74,11 @@ def parse_variant(name: str) -> tuple[int, trpo.TRPOConfig]:
             config = dataclasses.replace(config, asymmetric_critic=True)
         elif tok == "hold":
             config = dataclasses.replace(config, mean_last_action=True)
+        elif tok.startswith("vlr"):
+            try:
+                config = dataclasses.replace(config, vf_lr=float(tok[3:]))   # TRPOConfig checks it is > 0
+            except ValueError as e:
+                raise ValueError(f"variant {name!r}: bad value learning rate in {tok!r} ({e})") from None
         elif tok.startswith("vf") and tok[2:].isdigit():
             if int(tok[2:]) < 1:
                 raise ValueError(f"variant {name!r}: needs >= 1 value epoch in {tok!r}")

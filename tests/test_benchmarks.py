@@ -147,6 +147,9 @@ def test_learner_variant_names_build_their_configs():
     envs, c = lv.parse_variant("baselines_kl0.01")
     assert c.max_kl == 0.01 and not c.normalize_value_targets and c.vf_epochs == lv.trpo.PRESETS["baselines"].vf_epochs
     assert lv.parse_variant("rawfit")[1].vf_lr == lv.trpo.PRESETS["baselines"].vf_lr
-    for bad, message in (("vf0", "value epoch"), ("klx", "bad max_kl"), ("spoon", "unknown token")):
+    c = lv.parse_variant("learner_vf3_vlr3e-4")[1]
+    assert (c.vf_epochs, c.vf_lr, c.normalize_value_targets) == (3, 3e-4, True)
+    for bad, message in (("vf0", "value epoch"), ("klx", "bad max_kl"), ("vlr0", "value learning rate"),
+                         ("vlrfast", "value learning rate"), ("spoon", "unknown token")):
         with pytest.raises(ValueError, match=message):
             lv.parse_variant(bad)
