@@ -74,15 +74,13 @@ def parse_variant(name: str) -> tuple[int, trpo.TRPOConfig]:
             config = dataclasses.replace(config, asymmetric_critic=True)
         elif tok == "hold":
             config = dataclasses.replace(config, mean_last_action=True)
-        elif tok.startswith("vlr"):
-            try:
-                config = dataclasses.replace(config, vf_lr=float(tok[3:]))   # TRPOConfig checks it is > 0
+        elif tok.startswith("vlr") or (tok.startswith("vf") and tok[2:].isdigit()):
+            field, what, value = (("vf_lr", "value learning rate", tok[3:]) if tok.startswith("vlr")
+                                  else ("vf_epochs", "value epochs", tok[2:]))
+            try:   # TRPOConfig checks the value (vf_lr > 0, vf_epochs >= 1)
+                config = dataclasses.replace(config, **{field: (float if field == "vf_lr" else int)(value)})
             except ValueError as e:
-                raise ValueError(f"variant {name!r}: bad value learning rate in {tok!r} ({e})") from None
-        elif tok.startswith("vf") and tok[2:].isdigit():
-            if int(tok[2:]) < 1:
-                raise ValueError(f"variant {name!r}: needs >= 1 value epoch in {tok!r}")
-            config = dataclasses.replace(config, vf_epochs=int(tok[2:]))
+                raise ValueError(f"variant {name!r}: bad {what} in {tok!r} ({e})") from None
         elif tok == "rawfit":
             base = trpo.PRESETS["baselines"]
             config = dataclasses.replace(config, normalize_value_targets=False, vf_epochs=base.vf_epochs,
