@@ -2,33 +2,12 @@
 ``AutoResetWrapper`` (``brax.envs.training.wrap``) and so for ``brax.training.agents.ppo.train`` unchanged.
 
 ``BraxGraspEnv`` wraps a natively batched ``GraspEnv`` of one scene (``num_envs=1``, one object, MJX's JAX
-physics) and removes its batch axis: ``reset(rng)`` / ``step(state, action [4])`` act on one scene, and brax's
-``VmapWrapper`` vmaps them. Everything the episode needs (physics, drop test, reward, failure handling,
-observation) is the native env's own code; this module only moves state around (docs/ppo.md):
-
-- ``State.pipeline_state`` is a ``SceneState``: the scene's MJX data *and* the native env's per-episode
-  bookkeeping (step counter, "up", unstable flag, last grasp quantities, ...). brax's ``AutoResetWrapper``
-  restores ``pipeline_state`` and ``obs`` of a finished scene from its first state but leaves ``info`` alone, so
-  the counter must live in ``pipeline_state`` for an auto-reset episode to start again at step 0 (in ``info`` it
-  would keep counting, and every later step would run the drop test).
-- ``info["rng"]`` (the observation-noise stream) stays in ``info``: it goes on across auto-resets.
-- The episode's end (the drop test) is a termination: ``done`` is 1 on step T, and brax's ``EpisodeWrapper``
-  (given ``episode_length=T``) writes ``info["truncation"]`` = 0 there.
-
-Cost: under ``vmap`` the native env's drop-test trip count (1 control step, or 1 + 2D on the last step) becomes
-a per-scene value, so its loop becomes a batched ``while`` whose body selects every scene's state each control
-step. Scenes of one batch stay in step (all reset together, fixed length), so the drop test still runs only on
-the last step; ``benchmarks/adapter_throughput.py`` measures what the rest costs.
-
-brax's ``AutoResetWrapper`` restarts a scene from *its own* first state, so each of brax's ``num_envs`` slots
-replays one pre-grasp (drawn from ``cfg.split`` at ``reset``) until a real reset (brax's ``num_resets_per_eval``).
-
-Fixed pre-grasps (evaluation on every test pre-grasp): ``reset_to(rng, pregrasp_id)``, and ``make_evaluator``,
-one jitted deterministic episode from each of a list of pre-grasps.
-
-Observation: the native env's ``[17 or 44]`` vector, or with ``privileged=True`` brax's dict form
-``{"state": obs, "privileged_state": [45]}`` (the native env's noise-free 44-D ``critic_obs`` and the fraction of
-the episode left), for brax's ``value_obs_key="privileged_state"`` (an asymmetric critic, as train.trpo's).
+physics) and removes its batch axis; physics, drop test, reward and observation stay the native env's code.
+``State.pipeline_state`` is a ``SceneState`` (the MJX data and the episode's bookkeeping, step counter included),
+because brax's auto-reset restores ``pipeline_state`` but not ``info``. The drop test's end is a termination
+(``info["truncation"]`` 0). ``reset_to`` / ``make_evaluator``: fixed pre-grasps (every test pre-grasp).
+``privileged=True``: the observation as brax's dict ``{"state": [17 or 44], "privileged_state": [45]}`` for an
+asymmetric critic. Why each choice, and what vmapping costs: docs/ppo.md.
 """
 
 from __future__ import annotations

@@ -2,8 +2,8 @@
 
 Rendering needs an offscreen OpenGL backend, chosen before mujoco is imported, so the renders run in a
 subprocess (one for both) with MUJOCO_GL set to the backend found by `render.gl_backend` (Mesa's EGL or OSMesa
-on CPU; see the package doc of train/render/__init__.py for the install line). The policy test renders a checkpoint written here
-without training (a freshly initialised policy): loading, the MJX rollout, the C MuJoCo drop test and the
+on CPU; docs/render.md, "Offscreen OpenGL", has the install line). The policy test renders a checkpoint written
+here without training (a freshly initialised policy): loading, the MJX rollout, the C MuJoCo drop test and the
 arrows are the same for any weights.
 """
 

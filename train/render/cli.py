@@ -1,6 +1,6 @@
 """``python -m train.render``: a video of one grasp episode, policy steps and drop test, with the link forces drawn.
 
-The command line over the library in train/render/ (its package doc says what each step does).
+The command line over the library in train/render/ (docs/render.md says what each step does).
 """
 
 from __future__ import annotations

@@ -35,7 +35,7 @@ def c_link_forces(m, d, geom_link: np.ndarray, palm_rot: np.ndarray) -> tuple[np
 
 
 def simulate_drop(env, stash: dict, action: np.ndarray, up: np.ndarray) -> tuple[list[dict], dict]:
-    """Re-simulate the last policy step and the drop test in C MuJoCo (the package doc, step 2).
+    """Re-simulate the last policy step and the drop test in C MuJoCo (docs/render.md, "What it does", step 2).
 
     Returns (frames: qpos, qvel, ctrl, xfrc, phase, C forces for 1 + 2 * drop_steps control steps, outcome).
     """
