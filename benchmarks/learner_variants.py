@@ -6,7 +6,9 @@
 Every variant trains one policy on one object (default: the drill, paper preset, contacts on, no pose noise) from
 the same seed until `--budget-s` seconds of training have passed (compile excluded and reported apart; the
 iteration in progress finishes) or `--iterations` are done. Its deterministic (mean action) policy is tested on
-the object's test split at the start, every `--eval-every-s` seconds of training and at the end. Printed: one
+the object's test split at the start, every `--eval-every-s` seconds of training and at the end (the held
+pre-grasps' ids kept, for paired comparisons), and with `--train-eval` once more on as many train pre-grasps at
+the end (unseen against seen pre-grasps, the same mean action). Printed: one
 table row per variant and evaluation point (test success, env steps, training seconds); written: `--out`/
 learner_variants.json (the curves, every iteration's training metrics, the configs, the device) and table.md.
 
@@ -97,7 +99,7 @@ def device_name() -> str:
     return f"{d.platform}:{getattr(d, 'device_kind', str(d))}"
 
 
-def run_variant(a: argparse.Namespace, name: str, eval_env, eval_ids) -> dict:
+def run_variant(a: argparse.Namespace, name: str, eval_env, eval_ids, train_eval=None) -> dict:
     envs, config = parse_variant(name)
     if a.num_envs is not None:
         envs = a.num_envs
@@ -113,7 +115,9 @@ def run_variant(a: argparse.Namespace, name: str, eval_env, eval_ids) -> dict:
         res = evaluation.evaluate_on_env(eval_env, eval_ids, jax.device_put(state, jax.devices()[0]), 0,
                                          a.objects, "test", seed=a.seed)
         k, n = sum(r.successes for r in res), sum(r.n for r in res)
-        return {"test_successes": k, "test_n": n, "test_success": k / n, "eval_s": time.perf_counter() - t0}
+        # the held pre-grasps' ids, so that two variants can be compared pre-grasp by pre-grasp (paired)
+        return {"test_successes": k, "test_n": n, "test_success": k / n, "eval_s": time.perf_counter() - t0,
+                "test_held_ids": [list(r.success_ids) for r in res]}
 
     t0 = time.perf_counter()
     compiled = trpo.run_iterations.lower(senv, config, state, 1).compile()
@@ -143,10 +147,18 @@ def run_variant(a: argparse.Namespace, name: str, eval_env, eval_ids) -> dict:
                   f"EV {point['explained_variance']:.2f}", flush=True)
             while next_eval <= train_s:
                 next_eval += a.eval_every_s
-    return {"name": name, "num_envs": env.num_envs, "episode_length": env.episode_length,
-            "config": dataclasses.asdict(config), "compile_s": round(compile_s, 2), "iterations": it,
-            "train_s": round(train_s, 2), "iteration_s": round(train_s / max(it, 1), 3), "curve": curve,
-            "history": history}
+    result = {"name": name, "num_envs": env.num_envs, "episode_length": env.episode_length,
+              "config": dataclasses.asdict(config), "compile_s": round(compile_s, 2), "iterations": it,
+              "train_s": round(train_s, 2), "iteration_s": round(train_s / max(it, 1), 3), "curve": curve,
+              "history": history}
+    if train_eval is not None:   # --train-eval: the trained policy on train pre-grasps too, with the mean action
+        res = evaluation.evaluate_on_env(train_eval[0], train_eval[1], jax.device_put(state, jax.devices()[0]), 0,
+                                         a.objects, "train", seed=a.seed)
+        k, n = sum(r.successes for r in res), sum(r.n for r in res)
+        result["train_split"] = {"successes": k, "n": n, "success": k / n,
+                                 "held_ids": [list(r.success_ids) for r in res]}
+        print(f"  {name}: on {n} train pre-grasps (mean action) {k}/{n}", flush=True)
+    return result
 
 
 def table(results: list[dict]) -> str:
@@ -205,6 +217,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--num-envs", type=int, default=None, help="envs a policy for every variant (overrides e<N>)")
     p.add_argument("--eval-max", type=int, default=0, help="first N test pre-grasps an object only (0: all)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--train-eval", action="store_true",
+                   help="after training, also test each variant on the first --eval-max train pre-grasps")
     p.add_argument("--impl", default="jax", help="physics: jax or warp (env.EnvConfig.impl)")
     p.add_argument("--out", default="runs/learner_variants")
     p.add_argument("--plot-from", default=None, help="only redraw the plot and table of a learner_variants.json")
@@ -240,10 +254,14 @@ def main(argv: list[str] | None = None) -> dict:
           f"noise={a.noise}), {a.budget_s:.0f} s each, device {device}", flush=True)
     eval_env, eval_ids = evaluation.split_env(a.objects, "test", a.contacts, a.noise, a.preset,
                                               max_per_object=a.eval_max or None, impl=a.impl)
+    train_eval = None
+    if a.train_eval:
+        train_eval = evaluation.split_env(a.objects, "train", a.contacts, a.noise, a.preset,
+                                          max_per_object=a.eval_max or None, impl=a.impl)
     results = []
     record = {"device": device, "args": vars(a), "variants": results}
     for name in a.variants:
-        results.append(run_variant(a, name, eval_env, eval_ids))
+        results.append(run_variant(a, name, eval_env, eval_ids, train_eval))
         (out / "learner_variants.json").write_text(json.dumps(record, indent=1))   # after each: a cut call keeps it
     md = table(results)
     (out / "table.md").write_text(f"device {device}; {'+'.join(a.objects)}, {a.preset} preset, contacts="
