@@ -99,7 +99,7 @@ def device_name() -> str:
     return f"{d.platform}:{getattr(d, 'device_kind', str(d))}"
 
 
-def run_variant(a: argparse.Namespace, name: str, eval_env, eval_ids, train_eval=None) -> dict:
+def run_variant(a: argparse.Namespace, name: str, eval_env, eval_ids, train_eval: tuple | None = None) -> dict:
     envs, config = parse_variant(name)
     if a.num_envs is not None:
         envs = a.num_envs
