@@ -99,6 +99,13 @@ def device_name() -> str:
     return f"{d.platform}:{getattr(d, 'device_kind', str(d))}"
 
 
+def evaluate(a: argparse.Namespace, env, ids, state, split: str) -> tuple[int, int, list[list[int]]]:
+    """(held, tested, the held pre-grasps' ids an object) of run 0's mean action on ``env``'s fixed pre-grasps."""
+    res = evaluation.evaluate_on_env(env, ids, jax.device_put(state, jax.devices()[0]), 0, a.objects, split,
+                                     seed=a.seed)
+    return sum(r.successes for r in res), sum(r.n for r in res), [list(r.success_ids) for r in res]
+
+
 def run_variant(a: argparse.Namespace, name: str, eval_env, eval_ids, train_eval: tuple | None = None) -> dict:
     envs, config = parse_variant(name)
     if a.num_envs is not None:
@@ -112,12 +119,10 @@ def run_variant(a: argparse.Namespace, name: str, eval_env, eval_ids, train_eval
 
     def test(state) -> dict:
         t0 = time.perf_counter()
-        res = evaluation.evaluate_on_env(eval_env, eval_ids, jax.device_put(state, jax.devices()[0]), 0,
-                                         a.objects, "test", seed=a.seed)
-        k, n = sum(r.successes for r in res), sum(r.n for r in res)
+        k, n, held = evaluate(a, eval_env, eval_ids, state, "test")
         # the held pre-grasps' ids, so that two variants can be compared pre-grasp by pre-grasp (paired)
         return {"test_successes": k, "test_n": n, "test_success": k / n, "eval_s": time.perf_counter() - t0,
-                "test_held_ids": [list(r.success_ids) for r in res]}
+                "test_held_ids": held}
 
     t0 = time.perf_counter()
     compiled = trpo.run_iterations.lower(senv, config, state, 1).compile()
@@ -152,11 +157,8 @@ def run_variant(a: argparse.Namespace, name: str, eval_env, eval_ids, train_eval
               "train_s": round(train_s, 2), "iteration_s": round(train_s / max(it, 1), 3), "curve": curve,
               "history": history}
     if train_eval is not None:   # --train-eval: the trained policy on train pre-grasps too, with the mean action
-        res = evaluation.evaluate_on_env(train_eval[0], train_eval[1], jax.device_put(state, jax.devices()[0]), 0,
-                                         a.objects, "train", seed=a.seed)
-        k, n = sum(r.successes for r in res), sum(r.n for r in res)
-        result["train_split"] = {"successes": k, "n": n, "success": k / n,
-                                 "held_ids": [list(r.success_ids) for r in res]}
+        k, n, held = evaluate(a, *train_eval, state, "train")
+        result["train_split"] = {"successes": k, "n": n, "success": k / n, "held_ids": held}
         print(f"  {name}: on {n} train pre-grasps (mean action) {k}/{n}", flush=True)
     return result
 
