@@ -153,3 +153,29 @@ def test_learner_variant_names_build_their_configs():
                          ("vlrfast", "value learning rate"), ("spoon", "unknown token")):
         with pytest.raises(ValueError, match=message):
             lv.parse_variant(bad)
+
+
+def test_learner_variants_redraws_table_and_curves_from_a_record(tmp_path, capsys):
+    import learner_variants as lv
+
+    def variant(name, successes):
+        return {"name": name, "num_envs": 4, "episode_length": 10, "history": {"success": successes},
+                "curve": [{"iteration": 0, "env_steps": 0, "train_s": 0.0, "test_successes": 0, "test_n": 8,
+                           "test_success": 0.0},
+                          {"iteration": len(successes), "env_steps": 40 * len(successes), "train_s": 3.0,
+                           "train_success": successes[-1], "explained_variance": 0.5, "test_successes": 3,
+                           "test_n": 8, "test_success": 0.375}]}
+
+    record = {"device": "cpu:cpu", "args": {"objects": ["drill"], "preset": "tiny", "contacts": True, "noise": False},
+              "variants": [variant("a", [0.25, 0.5]), variant("b", [0.0, 0.25, 0.75])]}
+    assert lv.train_curve(record["variants"][1]) == ([40, 80, 120], [0.0, 25.0, 75.0])
+    src = tmp_path / "lv.json"
+    src.write_text(json.dumps(record))
+    out = tmp_path / "redrawn"
+    lv.main(["--plot-from", str(src), "--out", str(out)])
+    rows = [r for r in (out / "table.md").read_text().splitlines() if r.startswith("| a ") or r.startswith("| b ")]
+    assert len(rows) == 4 and "37.5 %" in rows[1] and "(3/8)" in rows[3]
+    assert (out / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SystemExit) as e:
+        lv.main(["--plot-from", str(tmp_path / "missing.json"), "--out", str(out)])
+    assert e.value.code == 2 and "cannot read" in capsys.readouterr().err
