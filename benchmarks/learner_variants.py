@@ -195,18 +195,27 @@ def plot(record: dict, path: Path) -> Path | None:
         print("matplotlib missing: no plot (python benchmarks/learner_variants.py --plot-from <json>)", flush=True)
         return None
     fig, axes = plt.subplots(1, 3, figsize=(16, 4))
+    # A record merged from several seeds names each run's variant and seed: one colour a variant, one dash a seed.
+    kinds = list(dict.fromkeys(r.get("variant", r["name"]) for r in record["variants"]))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    dashes = ("-", "--", ":", "-.")
     for r in record["variants"]:
+        style = {"color": colours[kinds.index(r.get("variant", r["name"])) % len(colours)],
+                 "linestyle": dashes[int(r.get("seed", 0)) % len(dashes)], "label": r["name"]}
         x_steps = [p["env_steps"] for p in r["curve"]]
         x_time = [p["train_s"] for p in r["curve"]]
         y = [100 * p["test_success"] for p in r["curve"]]
-        line, = axes[0].plot(x_steps, y, marker="o", label=r["name"])
-        axes[1].plot(x_time, y, marker="o", color=line.get_color(), label=r["name"])
-        axes[2].plot(*train_curve(r), color=line.get_color(), label=r["name"])
+        axes[0].plot(x_steps, y, marker="o", **style)
+        axes[1].plot(x_time, y, marker="o", **style)
+        x, y = train_curve(r)
+        w = max(1, len(y) // 6)          # a running mean: one iteration's success is a few dozen episodes
+        if len(y) >= w:
+            axes[2].plot(x[w - 1:], np.convolve(y, np.ones(w) / w, mode="valid"), **style)
     axes[0].set_xlabel("env steps")
     axes[1].set_xlabel("training s (compile and evaluation excluded)")
     axes[2].set_xlabel("env steps")
     axes[0].set_ylabel("test success, % (mean action)")
-    axes[2].set_ylabel("train success, % (each iteration's rollouts)")
+    axes[2].set_ylabel("train success, % (running mean)")
     axes[1].sharey(axes[0])
     axes[2].legend(fontsize=8)
     a = record.get("args", {})
