@@ -237,6 +237,31 @@ def write_table(record: dict, out: Path) -> str:
     return md
 
 
+def paired(record: dict, a: str, b: str) -> dict:
+    """Variant ``a`` minus ``b`` on the same test pre-grasps, over the seeds both have (runs named by their
+    ``variant`` and ``seed`` fields, as in a record merged from several seeds): points with the bootstrap over
+    pre-grasps and seeds, and the exact McNemar test pooled over seeds."""
+    from train.experiments import stats
+
+    runs = {(r.get("variant", r["name"]), int(r.get("seed", 0))): r["curve"][-1] for r in record["variants"]}
+    seeds = sorted(s for v, s in runs if v == a and (b, s) in runs)
+    if not seeds:
+        raise ValueError(f"no seed has both {a!r} and {b!r}")
+    ends = [runs[(v, s)] for v in (a, b) for s in seeds]
+    n = {e["test_n"] for e in ends}
+    if len(n) != 1:
+        raise ValueError(f"not paired: {sorted(n)} test pre-grasps")
+    held = [{i for ids in e["test_held_ids"] for i in ids} for e in ends]
+    ids = sorted(set().union(*held))
+    # Every run tested the same first test_n pre-grasps: the ones nobody held are equal columns of False.
+    cols = ids + [None] * (n.pop() - len(ids))
+    table = np.array([[c is not None and c in h for c in cols] for h in held]).reshape(2, len(seeds), len(cols))
+    diff, lo, hi = stats.bootstrap_difference(table[0], table[1], shared_seeds=True)
+    m = stats.mcnemar(table[0], table[1])
+    return {"a": a, "b": b, "seeds": seeds, "diff": diff, "ci95": [lo, hi], "a_only": m.a_only,
+            "b_only": m.b_only, "mcnemar_p": m.p}
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS))
@@ -255,6 +280,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--impl", default="jax", help="physics: jax or warp (env.EnvConfig.impl)")
     p.add_argument("--out", default="runs/learner_variants")
     p.add_argument("--plot-from", default=None, help="only redraw the plot and table of a learner_variants.json")
+    p.add_argument("--compare", nargs=2, action="append", metavar=("A", "B"), default=[],
+                   help="with --plot-from: variant A minus B on the same test pre-grasps, over seeds (repeatable)")
     a = p.parse_args(argv)
     if a.plot_from is not None:
         try:
@@ -265,7 +292,17 @@ def main(argv: list[str] | None = None) -> dict:
         out.mkdir(parents=True, exist_ok=True)
         write_table(record, out)
         print("plot:", plot(record, out / "learning_curves.png"))
+        for va, vb in a.compare:
+            try:
+                c = paired(record, va, vb)
+            except ValueError as e:
+                p.error(f"--compare {va} {vb}: {e}")
+            print(f"{va} - {vb}, seeds {c['seeds']}: {c['diff']:+.1f} points [{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}] "
+                  f"(bootstrap over pre-grasps and seeds); held by one only {c['a_only']} / {c['b_only']}, exact "
+                  f"McNemar pooled p = {c['mcnemar_p']:.3f}", flush=True)
         return record
+    if a.compare:
+        p.error("--compare needs --plot-from (it compares the runs of a stored record)")
     if not a.budget_s > 0:
         p.error("--budget-s must be > 0")
     if a.iterations is not None and a.iterations < 1:

@@ -179,3 +179,22 @@ def test_learner_variants_redraws_table_and_curves_from_a_record(tmp_path, capsy
     with pytest.raises(SystemExit) as e:
         lv.main(["--plot-from", str(tmp_path / "missing.json"), "--out", str(out)])
     assert e.value.code == 2 and "cannot read" in capsys.readouterr().err
+
+
+def test_learner_variants_paired_comparison_over_seeds():
+    import learner_variants as lv
+
+    def run(variant, seed, held):
+        return {"name": f"{variant} (seed {seed})", "variant": variant, "seed": seed,
+                "curve": [{"test_n": 6, "test_held_ids": [held]}]}
+
+    # a holds pre-grasps {1, 2} and {1, 3}, b holds {1} and {4}: a only 1 + 2, b only 0 + 1 over 6 pre-grasps
+    record = {"variants": [run("a", 0, [1, 2]), run("b", 0, [1]), run("a", 1, [1, 3]), run("b", 1, [4]),
+                           run("c", 0, [])]}
+    c = lv.paired(record, "a", "b")
+    assert c["seeds"] == [0, 1] and (c["a_only"], c["b_only"]) == (3, 1)
+    assert abs(c["diff"] - 100 * (4 - 2) / 12) < 1e-9 and c["ci95"][0] <= c["diff"] <= c["ci95"][1]
+    assert abs(c["mcnemar_p"] - 0.625) < 1e-12          # exact two-sided binomial, 3 of 4 discordant pairs
+    assert lv.paired(record, "c", "b")["seeds"] == [0]
+    with pytest.raises(ValueError, match="no seed"):
+        lv.paired(record, "a", "missing")
