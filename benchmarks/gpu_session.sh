@@ -134,10 +134,11 @@ adapter)
   ;;
 ppo)
   # Issue 23: brax's PPO on the adapter against our TRPO, drill, paper episode, the same training seconds each
-  # (BUDGET_S, compile included), then the adapter's throughput against the native env, until LIMIT s.
+  # (BUDGET_S, compile included; PVT_EXTRA: more flags of ppo_vs_trpo.py), then the adapter's throughput against
+  # the native env, until LIMIT s.
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
   timeout $((${LIMIT:-575} - 90 - SECONDS)) python3 benchmarks/ppo_vs_trpo.py --object drill --preset paper \
-    --budget-s ${BUDGET_S:-120} --eval-every-s $((${BUDGET_S:-120} / 3)) --out $OUT/ppo_vs_trpo 2>&1 | w ppo_vs_trpo.log
+    --budget-s ${BUDGET_S:-120} --eval-every-s $((${BUDGET_S:-120} / 3)) ${PVT_EXTRA:-} --out $OUT/ppo_vs_trpo 2>&1 | w ppo_vs_trpo.log
   adapter_cost $((${LIMIT:-575} - SECONDS))
   ;;
 learner)

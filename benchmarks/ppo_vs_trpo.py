@@ -61,11 +61,15 @@ class _Clock:
 
 
 def _point(res: evaluation.SplitResult, **kw) -> dict:
-    return {**kw, "test_successes": res.successes, "test_n": res.n, "test_success": res.rate}
+    # the held pre-grasps' ids: the two learners are tested on the same pre-grasps, so their ends pair up
+    return {**kw, "test_successes": res.successes, "test_n": res.n, "test_success": res.rate,
+            "success_ids": [int(i) for i in res.success_ids]}
 
 
 def run_trpo(a: argparse.Namespace, ids: np.ndarray) -> dict:
     config = trpo.PRESETS[a.trpo_preset]
+    if a.trpo_max_kl is not None:
+        config = dataclasses.replace(config, max_kl=a.trpo_max_kl)
     env = make_env(a.object, contacts=a.contacts, preset=a.preset, num_envs=a.trpo_envs, impl=a.trpo_impl)
     eval_env, eval_ids = evaluation.split_env([a.object], "test", a.contacts, False, a.preset, ids=[ids],
                                               impl=a.trpo_impl)
@@ -157,6 +161,62 @@ def table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def paired(runs: list[list[dict]], ids: np.ndarray) -> dict | None:
+    """The two learners' last tests on the same pre-grasps ``ids``, one seed a run (``runs``: each seed's
+    ``learners`` list, the same two learners in the same order): (first - second) in points with its 95 %
+    bootstrap interval over pre-grasps and seeds, and the exact McNemar test pooled over seeds
+    (train.experiments.stats)."""
+    if any(len(r) != 2 for r in runs) or len({tuple(x["learner"] for x in r) for r in runs}) != 1:
+        return None
+    from train.experiments import stats
+
+    held = [np.stack([np.isin(ids, r[i]["curve"][-1]["success_ids"]) for r in runs]) for i in (0, 1)]  # [S, P]
+    diff, lo, hi = stats.bootstrap_difference(held[0], held[1], shared_seeds=True)
+    m = stats.mcnemar(held[0], held[1])
+    return {"first": runs[0][0]["learner"], "second": runs[0][1]["learner"], "seeds": len(runs),
+            "pregrasps": len(ids), "first_held": [int(h.sum()) for h in held[0]],
+            "second_held": [int(h.sum()) for h in held[1]], "difference_points": round(diff, 1),
+            "ci95_points": [round(lo, 1), round(hi, 1)], "first_only": m.a_only, "second_only": m.b_only,
+            "mcnemar_p": round(m.p, 4)}
+
+
+def paired_line(pair: dict) -> str:
+    """One sentence of ``paired``'s result."""
+    seeds = f", {pair['seeds']} seeds (bootstrap over pre-grasps and seeds)" if pair["seeds"] > 1 else ""
+    return (f"At the end, {pair['first']} - {pair['second']} on the same {pair['pregrasps']} test pre-grasps{seeds}: "
+            f"{pair['difference_points']:+.1f} points [95 %: {pair['ci95_points'][0]:+.1f}, "
+            f"{pair['ci95_points'][1]:+.1f}] (held {pair['first_held']} vs {pair['second_held']} a seed), exact "
+            f"McNemar {pair['first_only']} / {pair['second_only']}, p = {pair['mcnemar_p']:.3g}")
+
+
+def pool(paths: list[str]) -> tuple[dict, str]:
+    """``paired`` over stored records of one comparison at several seeds: (result, its line). ValueError when the
+    records do not pair (another object, preset, budget, learners or test pre-grasps, or a repeated seed)."""
+    recs = [json.loads(Path(x).read_text()) for x in paths]
+    keys = ("object", "preset", "contacts", "budget_s", "eval_max", "trpo_preset", "trpo_envs", "trpo_max_kl",
+            "trpo_impl", "ppo_preset", "ppo_envs", "learners")
+    for x, r in zip(paths[1:], recs[1:]):
+        other = [k for k in keys if r["args"].get(k) != recs[0]["args"].get(k)]
+        if other:
+            raise ValueError(f"{x} differs from {paths[0]} in {', '.join(other)}")
+    seeds = [r["args"]["seed"] for r in recs]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"repeated seeds {seeds}")
+    if any(r.get("test_ids") != recs[0].get("test_ids") for r in recs):
+        raise ValueError("the records were tested on different pre-grasps (test_ids)")
+    if recs[0].get("test_ids") is not None:
+        ids = np.asarray(recs[0]["test_ids"])
+    else:   # a record from before test_ids was stored: the object's current test split
+        from mjx_grasp import pregrasps as pregrasps_lib
+
+        ids = pregrasps_lib.load(recs[0]["args"]["object"]).split("test")[:recs[0]["args"]["eval_max"] or None]
+    pair = paired([r["learners"] for r in recs], ids)
+    if pair is None:
+        raise ValueError("each record needs the same two learners")
+    pair["seed_values"] = seeds
+    return pair, paired_line(pair)
+
+
 def plot(results: list[dict], path: Path, title: str) -> None:
     import matplotlib
 
@@ -190,6 +250,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--eval-max", type=int, default=0, help="first N test pre-grasps only (0: all)")
     p.add_argument("--trpo-preset", default="learner", help="train.trpo.PRESETS")
     p.add_argument("--trpo-envs", type=int, default=1024)
+    p.add_argument("--trpo-max-kl", type=float, default=None, help="override the TRPO preset's max_kl")
     p.add_argument("--trpo-impl", default="jax", choices=("jax", "warp"))
     p.add_argument("--ppo-preset", default="playground", help="train.ppo.PRESETS")
     p.add_argument("--ppo-envs", type=int, default=None, help="override the PPO preset's num_envs")
@@ -198,15 +259,28 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--tiny", action="store_true", help="CPU smoke size (donut, tiny presets)")
     p.add_argument("--out", default="runs/ppo_vs_trpo")
+    p.add_argument("--pool", nargs="+", metavar="JSON", default=None,
+                   help="no training: pool stored ppo_vs_trpo.json records of other seeds (writes --out/pooled.json)")
     a = p.parse_args(argv)
+    if a.pool is not None:
+        try:
+            pair, line = pool(a.pool)
+        except (OSError, ValueError, KeyError) as e:
+            p.error(f"--pool: {e}")
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "pooled.json").write_text(json.dumps({"records": a.pool, "paired_end": pair}, indent=1))
+        print(line, flush=True)
+        return pair
     if a.tiny:
         a.object, a.preset, a.trpo_envs, a.ppo_preset, a.ppo_epoch_steps = "donut", "tiny", 4, "tiny", 32
         a.eval_max = a.eval_max or 4
         a.budget_s = min(a.budget_s, 30.0)
     if a.eval_every_s is None:
         a.eval_every_s = a.budget_s / 3
-    if not (a.budget_s > 0 and a.eval_every_s > 0 and a.eval_max >= 0 and a.trpo_envs >= 1):
-        p.error("--budget-s, --eval-every-s must be > 0, --eval-max >= 0, --trpo-envs >= 1")
+    if not (a.budget_s > 0 and a.eval_every_s > 0 and a.eval_max >= 0 and a.trpo_envs >= 1
+            and (a.trpo_max_kl is None or a.trpo_max_kl > 0)):
+        p.error("--budget-s, --eval-every-s, --trpo-max-kl must be > 0, --eval-max >= 0, --trpo-envs >= 1")
     if a.trpo_preset not in trpo.PRESETS or a.ppo_preset not in ppo.PRESETS:
         p.error(f"--trpo-preset: one of {sorted(trpo.PRESETS)}; --ppo-preset: one of {sorted(ppo.PRESETS)}")
     try:
@@ -222,13 +296,19 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"brax PPO vs TRPO on {a.object} ({a.preset} preset, contacts={a.contacts}), {a.budget_s:.0f} s of "
           f"training each, {len(ids)} test pre-grasps, device {device}", flush=True)
     results: list[dict] = []
-    record = {"device": device, "jax": jax.__version__, "args": vars(a), "learners": results}
+    record = {"device": device, "jax": jax.__version__, "args": vars(a), "test_ids": [int(i) for i in ids],
+              "learners": results}
     for name in a.learners:
         t0 = time.perf_counter()
         results.append((run_ppo if name == "ppo" else run_trpo)(a, ids))
         results[-1]["wall_s"] = round(time.perf_counter() - t0, 1)
         (out / "ppo_vs_trpo.json").write_text(json.dumps(record, indent=1))   # after each: a cut call keeps it
     md = table(results)
+    pair = paired([results], ids)
+    if pair is not None:
+        record["paired_end"] = pair
+        (out / "ppo_vs_trpo.json").write_text(json.dumps(record, indent=1))
+        md += "\n\n" + paired_line(pair)
     title = f"{a.object}, {a.preset} preset, {device}"
     (out / "table.md").write_text(f"{title}; test split, mean action, {a.budget_s:.0f} s budget\n\n{md}\n")
     try:

@@ -114,10 +114,40 @@ def test_ppo_vs_trpo_table_plot_and_bad_flags(tmp_path, capsys):
     assert len(md) == 2 + 3
     assert md[3] == "| brax-ppo (playground, jax) | 1024 | 4.1e+03 | 50 | 60.0 % [31.3, 83.2] (6/10) |"
     assert md[4].startswith("| trpo (learner, warp) | 1024 | 0 | 0 | 10.0 % [")
+    # the two ends paired on the same pre-grasps: PPO held 3 and 5 of ids 0-9 (its last test), TRPO 3, 7 and 9
+    results[0]["curve"][-1]["success_ids"], results[1]["curve"][-1]["success_ids"] = [3, 5], [3, 7, 9]
+    pair = ppo_vs_trpo.paired([results], np.arange(10))
+    assert (pair["first"], pair["second"], pair["pregrasps"], pair["seeds"]) == ("brax-ppo", "trpo", 10, 1)
+    assert pair["difference_points"] == -10.0 and (pair["first_only"], pair["second_only"]) == (1, 2)
+    assert pair["mcnemar_p"] == 1.0 and pair["ci95_points"][0] < -10.0 < pair["ci95_points"][1]
+    assert ppo_vs_trpo.paired([results[:1]], np.arange(10)) is None
+    # --pool: a second seed's record where PPO held 0-4 and TRPO none; pooled over both seeds (crossed)
+    import copy
+
+    args = {"object": "donut", "preset": "tiny", "budget_s": 30.0, "eval_max": 10, "seed": 0}
+    other = copy.deepcopy(results)
+    other[0]["curve"][-1]["success_ids"], other[1]["curve"][-1]["success_ids"] = [0, 1, 2, 3, 4], []
+    paths = []
+    for seed, learners in ((0, results), (1, other)):
+        paths.append(tmp_path / f"s{seed}.json")
+        paths[-1].write_text(json.dumps({"args": {**args, "seed": seed}, "test_ids": list(range(10)),
+                                         "learners": learners}))
+    pooled = ppo_vs_trpo.main(["--pool", *map(str, paths), "--out", str(tmp_path / "pool")])
+    assert pooled["first_held"] == [2, 5] and pooled["second_held"] == [3, 0] and pooled["seeds"] == 2
+    assert pooled["difference_points"] == 20.0 and (pooled["first_only"], pooled["second_only"]) == (6, 2)
+    assert json.loads((tmp_path / "pool" / "pooled.json").read_text())["paired_end"] == pooled
+    assert "2 seeds" in capsys.readouterr().out
+    paths[1].write_text(json.dumps({"args": {**args, "seed": 1, "budget_s": 60.0}, "test_ids": list(range(10)),
+                                    "learners": other}))
+    with pytest.raises(SystemExit) as e:   # another budget: not the same comparison
+        ppo_vs_trpo.main(["--pool", *map(str, paths), "--out", str(tmp_path / "pool")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "differs" in err and "budget_s" in err
     pytest.importorskip("matplotlib")
     ppo_vs_trpo.plot(results, tmp_path / "p.png", "title")
     assert (tmp_path / "p.png").stat().st_size > 0
     for argv, message in ((["--budget-s", "0"], "--budget-s"), (["--trpo-preset", "nope"], "--trpo-preset"),
+                          (["--trpo-max-kl", "-1"], "--trpo-max-kl"),
                           (["--object", "spoon"], "spoon")):
         with pytest.raises(SystemExit) as e:
             ppo_vs_trpo.main(argv + ["--out", str(tmp_path / "never")])
