@@ -32,10 +32,17 @@ _EPISODE_KEYS = ("t", "pregrasp", "up", "unstable", "last_action", "link_forces"
 PRIVILEGED_SIZE = env_lib.STATE_SIZE + env_lib.CONTACT_SIZE + 1
 
 
+# The axis name of brax's pmapped learners (``_PMAP_AXIS_NAME`` of its PPO, SAC and APG; tests/test_ppo.py checks).
+BRAX_PMAP_AXIS = "i"
+
+
 def _device_put_replicated(x: Any, devices: Sequence[jax.Device]) -> Any:
     """jax's documented drop-in for the removed ``jax.device_put_replicated``: a leading axis, one copy a device."""
-    sharding = jax.sharding.NamedSharding(jax.sharding.Mesh(np.array(devices), ("d",)),
-                                          jax.sharding.PartitionSpec("d"))
+    # jax's pmap returns arrays sharded over a mesh named after its axis. The replicated learner state gets the
+    # same sharding, so the pmapped training epoch sees one input sharding from its first call on. With another
+    # axis name, the second call missed jit's cache and brax's PPO compiled its epoch twice (docs/ppo.md).
+    sharding = jax.sharding.NamedSharding(jax.sharding.Mesh(np.array(devices), (BRAX_PMAP_AXIS,)),
+                                          jax.sharding.PartitionSpec(BRAX_PMAP_AXIS))
     return jax.tree.map(lambda v: jax.device_put(jnp.stack([jnp.asarray(v)] * len(devices)), sharding), x)
 
 

@@ -106,6 +106,34 @@ def test_adapter_interface(envs):
         brax_env.make_brax_env(OBJECT, preset="tiny", num_envs=8)
 
 
+def test_replicated_state_has_the_sharding_of_brax_pmap_outputs():
+    """The shim's ``jax.device_put_replicated`` gives the sharding that brax's pmapped epoch returns, so
+    the epoch's second call hits jit's cache. With axis "d" it missed, and brax's PPO compiled its epoch
+    twice: a 4-epoch tiny run took 188 s on this CPU, against 90 s with the fix (2026-12-18)."""
+    from brax.training.agents.apg import train as apg_train
+    from brax.training.agents.ppo import train as ppo_train
+    from brax.training.agents.sac import train as sac_train
+    from jax._src import monitoring
+
+    assert {ppo_train._PMAP_AXIS_NAME, sac_train._PMAP_AXIS_NAME, apg_train._PMAP_AXIS_NAME} == {
+        brax_env.BRAX_PMAP_AXIS}
+    compiles = []
+    on = [True]
+    monitoring.register_event_duration_secs_listener(
+        lambda event, _, **kw: compiles.append(kw.get("fun_name")) if on[0] and event.endswith(
+            "backend_compile_duration") else None)
+    try:
+        epoch = jax.pmap(lambda s: jax.tree.map(lambda v: v * 2.0 + 1.0, s), axis_name=brax_env.BRAX_PMAP_AXIS)
+        state = brax_env._device_put_replicated({"w": jnp.ones((3, 2)), "n": jnp.float32(0)}, jax.local_devices()[:1])
+        out = epoch(state)
+        assert out["w"].sharding == state["w"].sharding
+        before = len(compiles)
+        epoch(epoch(out))                            # the second and third epochs: no compile
+        assert len(compiles) == before, compiles[before:]
+    finally:
+        on[0] = False
+
+
 TINY = ["--objects", OBJECT, "--preset", "tiny", "--ppo-preset", "tiny", "--num-timesteps", "32", "--num-evals",
         "1", "--eval-max", "4", "--jax-cache", ""]
 
