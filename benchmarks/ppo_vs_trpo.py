@@ -202,14 +202,12 @@ def pool(paths: list[str]) -> tuple[dict, str]:
     seeds = [r["args"]["seed"] for r in recs]
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"repeated seeds {seeds}")
-    if any(r.get("test_ids") != recs[0].get("test_ids") for r in recs):
+    missing = [x for x, r in zip(paths, recs) if "test_ids" not in r]
+    if missing:
+        raise ValueError(f"{', '.join(missing)}: no test_ids (the tested pre-grasps), so nothing to pair")
+    if any(r["test_ids"] != recs[0]["test_ids"] for r in recs):
         raise ValueError("the records were tested on different pre-grasps (test_ids)")
-    if recs[0].get("test_ids") is not None:
-        ids = np.asarray(recs[0]["test_ids"])
-    else:   # a record from before test_ids was stored: the object's current test split
-        from mjx_grasp import pregrasps as pregrasps_lib
-
-        ids = pregrasps_lib.load(recs[0]["args"]["object"]).split("test")[:recs[0]["args"]["eval_max"] or None]
+    ids = np.asarray(recs[0]["test_ids"])
     pair = paired([r["learners"] for r in recs], ids)
     if pair is None:
         raise ValueError("each record needs the same two learners")

@@ -118,10 +118,11 @@ def test_replicated_state_has_the_sharding_of_brax_pmap_outputs():
     assert {ppo_train._PMAP_AXIS_NAME, sac_train._PMAP_AXIS_NAME, apg_train._PMAP_AXIS_NAME} == {
         brax_env.BRAX_PMAP_AXIS}
     compiles = []
-    on = [True]
-    monitoring.register_event_duration_secs_listener(
-        lambda event, _, **kw: compiles.append(kw.get("fun_name")) if on[0] and event.endswith(
-            "backend_compile_duration") else None)
+
+    def listen(event, _, **kw):
+        if event.endswith("backend_compile_duration"):
+            compiles.append(kw.get("fun_name"))
+    monitoring.register_event_duration_secs_listener(listen)
     try:
         epoch = jax.pmap(lambda s: jax.tree.map(lambda v: v * 2.0 + 1.0, s), axis_name=brax_env.BRAX_PMAP_AXIS)
         state = brax_env._device_put_replicated({"w": jnp.ones((3, 2)), "n": jnp.float32(0)}, jax.local_devices()[:1])
@@ -131,7 +132,7 @@ def test_replicated_state_has_the_sharding_of_brax_pmap_outputs():
         epoch(epoch(out))                            # the second and third epochs: no compile
         assert len(compiles) == before, compiles[before:]
     finally:
-        on[0] = False
+        monitoring.unregister_event_duration_listener(listen)
 
 
 TINY = ["--objects", OBJECT, "--preset", "tiny", "--ppo-preset", "tiny", "--num-timesteps", "32", "--num-evals",
