@@ -26,7 +26,9 @@ W=$(ls /tmp/warp_repack/warp_lang-*.whl)
 T=/tmp/warp_repack/warp_site.tar.xz
 ( cd /tmp/warp_repack/x && unzip -q "$W" && tar --exclude=warp/bin/warp-clang.so --exclude=warp/examples \
     --exclude=warp/tests -cf - warp warp_lang-*.dist-info | xz -9 -T0 > "$T" )
-split -n 2 -d -a 1 "$T" /tmp/warp_repack/part.
+# Uneven halves: part 1 travels beside .whl (19 MB), part 2 beside the kernel cache (1.3 MB), each with the
+# tracked tree (8 MB) under the 64 MiB a call carries (2026-12-18: even halves put call 1 over it).
+head -c 34000000 "$T" > /tmp/warp_repack/part.0 && tail -c +34000001 "$T" > /tmp/warp_repack/part.1
 mv /tmp/warp_repack/part.0 /tmp/warp_repack/parts/1/ && mv /tmp/warp_repack/part.1 /tmp/warp_repack/parts/2/
 echo 2 > /tmp/warp_repack/parts/2/NPARTS
 sha256sum "$T" | cut -d' ' -f1 > /tmp/warp_repack/parts/2/SHA256
