@@ -161,23 +161,34 @@ def table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def paired(runs: list[list[dict]], ids: np.ndarray) -> dict | None:
-    """The two learners' last tests on the same pre-grasps ``ids``, one seed a run (``runs``: each seed's
-    ``learners`` list, the same two learners in the same order): (first - second) in points with its 95 %
-    bootstrap interval over pre-grasps and seeds, and the exact McNemar test pooled over seeds
-    (train.experiments.stats)."""
+def paired(runs: list[list[dict]], ids: np.ndarray, at: int = -1) -> dict | None:
+    """The two learners' tests number ``at`` (default: the last) on the same pre-grasps ``ids``, one seed a run
+    (``runs``: each seed's ``learners`` list, the same two learners in the same order): (first - second) in
+    points with its 95 % bootstrap interval over pre-grasps and seeds, and the exact McNemar test pooled over
+    seeds (train.experiments.stats)."""
     if any(len(r) != 2 for r in runs) or len({tuple(x["learner"] for x in r) for r in runs}) != 1:
         return None
     from train.experiments import stats
 
-    held = [np.stack([np.isin(ids, r[i]["curve"][-1]["success_ids"]) for r in runs]) for i in (0, 1)]  # [S, P]
+    held = [np.stack([np.isin(ids, r[i]["curve"][at]["success_ids"]) for r in runs]) for i in (0, 1)]  # [S, P]
     diff, lo, hi = stats.bootstrap_difference(held[0], held[1], shared_seeds=True)
     m = stats.mcnemar(held[0], held[1])
     return {"first": runs[0][0]["learner"], "second": runs[0][1]["learner"], "seeds": len(runs),
             "pregrasps": len(ids), "first_held": [int(h.sum()) for h in held[0]],
             "second_held": [int(h.sum()) for h in held[1]], "difference_points": round(diff, 1),
             "ci95_points": [round(lo, 1), round(hi, 1)], "first_only": m.a_only, "second_only": m.b_only,
-            "mcnemar_p": round(m.p, 4)}
+            "mcnemar_p": round(m.p, 4),
+            "train_s": [[r[i]["curve"][at]["train_s"] for r in runs] for i in (0, 1)]}
+
+
+def paired_by_test(runs: list[list[dict]], ids: np.ndarray) -> list[dict]:
+    """``paired`` at every test after the first (untrained) one, when every curve has the same number of tests
+    (each learner tested every --eval-every-s training seconds, so test k of both is at about k of those);
+    otherwise only at the end. The end of a budget can fall between two improvements of one learner, so the
+    curve of differences says more than its last point."""
+    lengths = {len(x["curve"]) for r in runs for x in r}
+    ats = range(1, lengths.pop()) if len(lengths) == 1 else [-1]
+    return [{"test": at if at > 0 else "last", **p} for at in ats if (p := paired(runs, ids, at)) is not None]
 
 
 def paired_line(pair: dict) -> str:
@@ -212,7 +223,13 @@ def pool(paths: list[str]) -> tuple[dict, str]:
     if pair is None:
         raise ValueError("each record needs the same two learners")
     pair["seed_values"] = seeds
-    return pair, paired_line(pair)
+    pair["by_test"] = paired_by_test([r["learners"] for r in recs], ids)
+    lines = [paired_line(pair)] + [
+        f"  test {p['test']}, at {np.mean(p['train_s'][0]):.0f} / {np.mean(p['train_s'][1]):.0f} training s (mean "
+        f"over seeds): {p['difference_points']:+.1f} points [{p['ci95_points'][0]:+.1f}, {p['ci95_points'][1]:+.1f}], "
+        f"held {sum(p['first_held'])} vs {sum(p['second_held'])}, McNemar p = {p['mcnemar_p']:.3g}"
+        for p in pair["by_test"]]
+    return pair, "\n".join(lines)
 
 
 def plot(results: list[dict], path: Path, title: str) -> None:

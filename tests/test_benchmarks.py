@@ -136,6 +136,8 @@ def test_ppo_vs_trpo_table_plot_and_bad_flags(tmp_path, capsys):
     assert pooled["first_held"] == [2, 5] and pooled["second_held"] == [3, 0] and pooled["seeds"] == 2
     assert pooled["difference_points"] == 20.0 and (pooled["first_only"], pooled["second_only"]) == (6, 2)
     assert json.loads((tmp_path / "pool" / "pooled.json").read_text())["paired_end"] == pooled
+    # the curves differ in length (PPO tested twice, TRPO once): the end only
+    assert [p["difference_points"] for p in pooled["by_test"]] == [20.0]
     assert "2 seeds" in capsys.readouterr().out
     paths[1].write_text(json.dumps({"args": {**args, "seed": 1, "budget_s": 60.0}, "test_ids": list(range(10)),
                                     "learners": other}))
@@ -153,6 +155,24 @@ def test_ppo_vs_trpo_table_plot_and_bad_flags(tmp_path, capsys):
             ppo_vs_trpo.main(argv + ["--out", str(tmp_path / "never")])
         assert e.value.code == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "never").exists()
+
+
+def test_ppo_vs_trpo_pairs_every_test_when_the_curves_line_up():
+    import ppo_vs_trpo
+
+    def learner(name, held):   # tests at 0, 100 and 200 training s, ``held`` the pre-grasps of each
+        return {"learner": name, "curve": [{"train_s": 100.0 * k, "success_ids": h} for k, h in enumerate(held)]}
+    seeds = [[learner("brax-ppo", [[], [0, 1, 2, 3], [0]]), learner("trpo", [[], [], [0, 1, 2, 3, 4, 5]])],
+             [learner("brax-ppo", [[], [0, 1], [0, 1]]), learner("trpo", [[], [0], [0, 1, 2, 3]])]]
+    by = ppo_vs_trpo.paired_by_test(seeds, np.arange(10))
+    # held over both seeds, of 20: PPO 6 vs TRPO 1 at test 1, then 3 vs 10 at the end
+    assert [p["difference_points"] for p in by] == [25.0, -35.0]
+    assert [p["train_s"] for p in by] == [[[100.0, 100.0], [100.0, 100.0]], [[200.0, 200.0], [200.0, 200.0]]]
+    assert [p["test"] for p in by] == [1, 2]
+    assert by[-1] == {"test": 2, **ppo_vs_trpo.paired(seeds, np.arange(10))}   # the last is the end
+    seeds[1][0]["curve"].pop(1)                                       # one curve shorter: the end only
+    (end,) = ppo_vs_trpo.paired_by_test(seeds, np.arange(10))
+    assert end["test"] == "last" and end["difference_points"] == -35.0
 
 
 def test_adapter_throughput_table_compares_with_native():
