@@ -49,7 +49,7 @@ if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
 
 from mjx_grasp import baselines, make_env  # noqa: E402
-from train import evaluation, sharding, trpo  # noqa: E402
+from train import evaluation, provenance, sharding, trpo  # noqa: E402
 
 DEFAULT_VARIANTS = ("learner", "e256", "e4096", "kl0.03", "kl0.1", "plain", "hold", "rawfit")
 BASE_ENVS = 1024
@@ -332,6 +332,7 @@ def main(argv: list[str] | None = None) -> dict:
     record = {"device": device, "args": vars(a), "variants": results}
     for name in a.variants:
         results.append(run_variant(a, name, eval_env, eval_ids, train_eval))
+        results[-1]["provenance"] = provenance.provenance()   # a variant's: records of several calls get merged
         (out / "learner_variants.json").write_text(json.dumps(record, indent=1))   # after each: a cut call keeps it
     write_table(record, out)
     plot(record, out / "learning_curves.png")

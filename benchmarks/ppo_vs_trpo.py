@@ -35,7 +35,7 @@ if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
 
 from mjx_grasp import baselines, brax_env, make_env  # noqa: E402
-from train import evaluation, ppo, sharding, trpo  # noqa: E402
+from train import evaluation, ppo, provenance, sharding, trpo  # noqa: E402
 
 
 def device_name() -> str:
@@ -311,8 +311,8 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"brax PPO vs TRPO on {a.object} ({a.preset} preset, contacts={a.contacts}), {a.budget_s:.0f} s of "
           f"training each, {len(ids)} test pre-grasps, device {device}", flush=True)
     results: list[dict] = []
-    record = {"device": device, "jax": jax.__version__, "args": vars(a), "test_ids": [int(i) for i in ids],
-              "learners": results}
+    record = {"device": device, "jax": jax.__version__, "provenance": provenance.provenance(), "args": vars(a),
+              "test_ids": [int(i) for i in ids], "learners": results}
     for name in a.learners:
         t0 = time.perf_counter()
         results.append((run_ppo if name == "ppo" else run_trpo)(a, ids))

@@ -200,7 +200,8 @@ def test_merge_takes_each_learned_cell_from_the_run_that_trained_it(tmp_path):
                                      for c, cell in full["rows"][name]["cells"].items()}}}
             part = {"table": 2, "title": ex.TITLES[2], "rows": rows, "seconds": 2.0,
                     "verdicts": ex.verdicts(2, rows)}
-            ex.write_table(tmp_path / f"{name}{col}", 2, part, {**_SETTINGS, "objects": [name], "columns": [col]})
+            ex.write_table(tmp_path / f"{name}{col}", 2, part, {**_SETTINGS, "objects": [name], "columns": [col],
+                                                                 "provenance": {"cpu": f"host-{name}{col}"}})
     sources = [tmp_path / f"{n}{c}" for n in ("drill", "donut") for c in ("C", "-C")]
     merged = ex.merge(2, sources, tmp_path / "all", rescore=False)
     assert list(merged["rows"]) == ["donut", "drill"]                       # the paper's row order
@@ -211,6 +212,8 @@ def test_merge_takes_each_learned_cell_from_the_run_that_trained_it(tmp_path):
     assert merged["verdicts"] == full["verdicts"]
     data = json.loads((tmp_path / "all" / "table2.json").read_text())
     assert data["settings"]["objects"] == ["donut", "drill"] and len(data["settings"]["merged_from"]) == 4
+    # each source's machine, in the order of merged_from
+    assert [p["cpu"] for p in data["settings"]["provenance"]] == [f"host-{p.name}" for p in sources]
     assert data["settings"]["columns"] == ["-C", "C"]
     assert "not run" not in (tmp_path / "all" / "table2.md").read_text()
     # rescore: P>0.5 from the physics scores stored in the pre-grasp files now.

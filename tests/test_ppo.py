@@ -161,6 +161,7 @@ def test_cli_trains_with_brax_ppo_and_writes_outputs(cli_run):
     assert res["ci95_low"] <= res["success_rate"] <= res["ci95_high"]
     assert "95 % CI" in (out / "eval.md").read_text()
     assert (out / "summary.json").exists() and any((out / "tb").iterdir())
+    assert json.loads((out / "summary.json").read_text())["provenance"]["versions"]["brax"]
     ckpts = sorted((out / "checkpoints").glob("ckpt_*.msgpack"))
     assert ckpts, "no checkpoint"
     env = brax_env.make_brax_env(OBJECT, preset="tiny", privileged=True)

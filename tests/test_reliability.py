@@ -101,6 +101,7 @@ def test_outputs_of_a_run(full):
     (before,) = summary["test_untrained"]   # the untrained policy on the same pre-grasps: "before -> after"
     assert before["n"] == res["n"] and before["object"] == res["object"]
     assert summary["iterations_done"] == 3 and summary["eval_on"] == "test pre-grasps (first 16 per object only)"
+    assert summary["provenance"]["versions"]["mujoco"] and summary["provenance"]["cpu"]   # where it came from
 
 
 def test_fixed_pregrasps_are_the_best_scored_ones():

@@ -190,7 +190,7 @@ def _write_atomic(path: Path, text: str) -> None:
 def run(cfg: RunConfig) -> dict:
     """Train, log, checkpoint and evaluate per ``cfg``; returns the summary (also summary.json)."""
     from mjx_grasp import brax_env
-    from train import evaluation, metrics_log, ppo
+    from train import evaluation, metrics_log, ppo, provenance
 
     out = Path(cfg.out)
     _write_atomic(out / "args.json", json.dumps(cfg.as_dict(), indent=1))
@@ -236,7 +236,7 @@ def run(cfg: RunConfig) -> dict:
     summary = {"learner": "brax-ppo", "object": cfg.object, "contacts": cfg.contacts, "noise": cfg.noise,
                "preset": cfg.preset, "episode_length": env.episode_length, "ppo_preset": cfg.ppo_preset,
                "env_steps": result.env_steps, "train_s": result.train_s, "stopped_by_time": result.stopped_by_time,
-               "device": device_name}
+               "device": device_name, "provenance": provenance.provenance()}
     if result.stopped_by_time:
         print(f"time limit of {cfg.time_limit:.0f} s reached after {result.env_steps:,} env steps", flush=True)
     if cfg.eval:

@@ -13,6 +13,7 @@ import numpy as np
 
 from mjx_grasp import io as fio
 from train import config as config_lib
+from train import provenance
 from train.config import Launch, RunConfig
 from train.errors import UserError
 from train.metrics_log import MetricsLog, plot_learning_curve
@@ -161,7 +162,7 @@ def run(config: RunConfig, launch: Launch) -> dict:
                "num_envs": a.num_envs, "num_runs": a.num_runs, "iterations": a.iterations,
                "iterations_done": int(state.iteration), "train_wall_s": train_s,
                "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
-               "fixed_pregrasps": fixed}
+               "fixed_pregrasps": fixed, "provenance": provenance.provenance()}
     if a.mesh is not None:
         summary["mesh"] = {"file": a.mesh, "mass": a.mass, "pregrasps": len(sets[0]),
                            "train": int(sets[0].train.sum()), "test": int((~sets[0].train).sum())}

@@ -80,6 +80,7 @@ def merge(table: int, sources: Sequence[str | os.PathLike], out: str | os.PathLi
                            if any(not r["cells"][c].skipped for r in rows.values())]   # trained in some run
     settings["merged_from"] = [str(p.parent) for p, _ in loaded]
     settings["device"] = " / ".join(sorted({r["settings"].get("device", "?") for _, r in loaded}))
+    settings["provenance"] = [r["settings"].get("provenance") for _, r in loaded]   # one a source, as merged_from
     result = {"table": table, "title": TITLES[table], "rows": rows,
               "seconds": round(sum(float(r.get("seconds", 0.0)) for _, r in loaded), 1)}
     result["verdicts"] = verdicts(table, rows)

@@ -12,6 +12,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from mjx_grasp import io as fio
+from train import provenance
 from train.config import REPO, ExperimentConfig
 from train.experiments.cells import Cell, learned_cell, p_cell, verdicts
 from train.experiments.ct import ConstantTorqueCache
@@ -440,6 +441,7 @@ class Runner:
         import jax
 
         s["jax"] = jax.__version__
+        s["provenance"] = provenance.provenance()
         try:
             import mujoco
 
