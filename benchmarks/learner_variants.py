@@ -256,10 +256,9 @@ def paired(record: dict, a: str, b: str) -> dict:
     # Every run tested the same first test_n pre-grasps: the ones nobody held are equal columns of False.
     cols = ids + [None] * (n.pop() - len(ids))
     table = np.array([[c is not None and c in h for c in cols] for h in held]).reshape(2, len(seeds), len(cols))
-    diff, lo, hi = stats.bootstrap_difference(table[0], table[1], shared_seeds=True)
-    m = stats.mcnemar(table[0], table[1])
-    return {"a": a, "b": b, "seeds": seeds, "diff": diff, "ci95": [lo, hi], "a_only": m.a_only,
-            "b_only": m.b_only, "mcnemar_p": m.p}
+    c = stats.compare_paired(table[0], table[1], shared_seeds=True)
+    return {"a": a, "b": b, "seeds": seeds, "diff": c.diff, "ci95": [c.lo, c.hi], "test": c.test, "p": c.p,
+            "df": c.df, "a_only": c.mcnemar.a_only, "b_only": c.mcnemar.b_only, "mcnemar_p": c.mcnemar.p}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -297,9 +296,10 @@ def main(argv: list[str] | None = None) -> dict:
                 c = paired(record, va, vb)
             except ValueError as e:
                 p.error(f"--compare {va} {vb}: {e}")
-            print(f"{va} - {vb}, seeds {c['seeds']}: {c['diff']:+.1f} points [{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}] "
-                  f"(bootstrap over pre-grasps and seeds); held by one only {c['a_only']} / {c['b_only']}, exact "
-                  f"McNemar pooled p = {c['mcnemar_p']:.3f}", flush=True)
+            test = (f"exact McNemar p = {c['p']:.3f}" if c["df"] is None else
+                    f"random-effects t p = {c['p']:.3f} ({c['df']:.1f} df)")
+            print(f"{va} - {vb}, seeds {c['seeds']}: {c['diff']:+.1f} points [{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}]; "
+                  f"held by one only {c['a_only']} / {c['b_only']} (pooled over seeds); {test}", flush=True)
         return record
     if a.compare:
         p.error("--compare needs --plot-from (it compares the runs of a stored record)")

@@ -164,20 +164,19 @@ def table(results: list[dict]) -> str:
 def paired(runs: list[list[dict]], ids: np.ndarray, at: int = -1) -> dict | None:
     """The two learners' tests number ``at`` (default: the last) on the same pre-grasps ``ids``, one seed a run
     (``runs``: each seed's ``learners`` list, the same two learners in the same order): (first - second) in
-    points with its 95 % bootstrap interval over pre-grasps and seeds, and the exact McNemar test pooled over
-    seeds (train.experiments.stats)."""
+    points with its 95 % interval and p (train.experiments.stats.compare_paired: one seed, the paired bootstrap
+    and the exact McNemar test; several, the random-effects t-test, which counts the seed-to-seed spread)."""
     if any(len(r) != 2 for r in runs) or len({tuple(x["learner"] for x in r) for r in runs}) != 1:
         return None
     from train.experiments import stats
 
     held = [np.stack([np.isin(ids, r[i]["curve"][at]["success_ids"]) for r in runs]) for i in (0, 1)]  # [S, P]
-    diff, lo, hi = stats.bootstrap_difference(held[0], held[1], shared_seeds=True)
-    m = stats.mcnemar(held[0], held[1])
+    c = stats.compare_paired(held[0], held[1], shared_seeds=True)
     return {"first": runs[0][0]["learner"], "second": runs[0][1]["learner"], "seeds": len(runs),
             "pregrasps": len(ids), "first_held": [int(h.sum()) for h in held[0]],
-            "second_held": [int(h.sum()) for h in held[1]], "difference_points": round(diff, 1),
-            "ci95_points": [round(lo, 1), round(hi, 1)], "first_only": m.a_only, "second_only": m.b_only,
-            "mcnemar_p": round(m.p, 4),
+            "second_held": [int(h.sum()) for h in held[1]], "difference_points": round(c.diff, 1),
+            "ci95_points": [round(c.lo, 1), round(c.hi, 1)], "stat_test": c.test, "p": round(c.p, 4), "df": c.df,
+            "first_only": c.mcnemar.a_only, "second_only": c.mcnemar.b_only, "mcnemar_p": round(c.mcnemar.p, 4),
             "train_s": [[r[i]["curve"][at]["train_s"] for r in runs] for i in (0, 1)]}
 
 
@@ -193,11 +192,19 @@ def paired_by_test(runs: list[list[dict]], ids: np.ndarray) -> list[dict]:
 
 def paired_line(pair: dict) -> str:
     """One sentence of ``paired``'s result."""
-    seeds = f", {pair['seeds']} seeds (bootstrap over pre-grasps and seeds)" if pair["seeds"] > 1 else ""
+    seeds = f", {pair['seeds']} seeds" if pair["seeds"] > 1 else ""
     return (f"At the end, {pair['first']} - {pair['second']} on the same {pair['pregrasps']} test pre-grasps{seeds}: "
             f"{pair['difference_points']:+.1f} points [95 %: {pair['ci95_points'][0]:+.1f}, "
-            f"{pair['ci95_points'][1]:+.1f}] (held {pair['first_held']} vs {pair['second_held']} a seed), exact "
-            f"McNemar {pair['first_only']} / {pair['second_only']}, p = {pair['mcnemar_p']:.3g}")
+            f"{pair['ci95_points'][1]:+.1f}] (held {pair['first_held']} vs {pair['second_held']} a seed), "
+            f"{_test_text(pair)}")
+
+
+def _test_text(pair: dict) -> str:
+    """The comparison's test: exact McNemar (one seed) or the random-effects t with the pooled discordant counts."""
+    if pair.get("df") is None:   # one seed (or a record from before the t-test: its pooled McNemar p)
+        return f"exact McNemar {pair['first_only']} / {pair['second_only']}, p = {pair.get('p', pair['mcnemar_p']):.3g}"
+    return (f"random-effects t p = {pair['p']:.3g} ({pair['df']:.1f} df; discordant {pair['first_only']} / "
+            f"{pair['second_only']} pooled over seeds)")
 
 
 def pool(paths: list[str]) -> tuple[dict, str]:
@@ -218,6 +225,10 @@ def pool(paths: list[str]) -> tuple[dict, str]:
         raise ValueError(f"{', '.join(missing)}: no test_ids (the tested pre-grasps), so nothing to pair")
     if any(r["test_ids"] != recs[0]["test_ids"] for r in recs):
         raise ValueError("the records were tested on different pre-grasps (test_ids)")
+    poses = {r["pregrasps_pose_sha256"] for r in recs if "pregrasps_pose_sha256" in r}   # records since 2026-12-18
+    if len(poses) > 1:
+        raise ValueError(f"the records were tested on different pre-grasp sets (pose hashes "
+                         f"{', '.join(sorted(h[:12] for h in poses))}): the same ids, other poses")
     ids = np.asarray(recs[0]["test_ids"])
     pair = paired([r["learners"] for r in recs], ids)
     if pair is None:
@@ -227,7 +238,7 @@ def pool(paths: list[str]) -> tuple[dict, str]:
     lines = [paired_line(pair)] + [
         f"  test {p['test']}, at {np.mean(p['train_s'][0]):.0f} / {np.mean(p['train_s'][1]):.0f} training s (mean "
         f"over seeds): {p['difference_points']:+.1f} points [{p['ci95_points'][0]:+.1f}, {p['ci95_points'][1]:+.1f}], "
-        f"held {sum(p['first_held'])} vs {sum(p['second_held'])}, McNemar p = {p['mcnemar_p']:.3g}"
+        f"held {sum(p['first_held'])} vs {sum(p['second_held'])}, {_test_text(p)}"
         for p in pair["by_test"]]
     return pair, "\n".join(lines)
 
@@ -304,7 +315,8 @@ def main(argv: list[str] | None = None) -> dict:
         p.error(str(e))
     from mjx_grasp import pregrasps as pregrasps_lib
 
-    ids = pregrasps_lib.load(a.object).split("test")[:a.eval_max or None]
+    pset = pregrasps_lib.load(a.object)
+    ids = pset.split("test")[:a.eval_max or None]
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     device = device_name()
@@ -312,7 +324,7 @@ def main(argv: list[str] | None = None) -> dict:
           f"training each, {len(ids)} test pre-grasps, device {device}", flush=True)
     results: list[dict] = []
     record = {"device": device, "jax": jax.__version__, "provenance": provenance.provenance(), "args": vars(a),
-              "test_ids": [int(i) for i in ids], "learners": results}
+              "test_ids": [int(i) for i in ids], "pregrasps_pose_sha256": pset.pose_hash(), "learners": results}
     for name in a.learners:
         t0 = time.perf_counter()
         results.append((run_ppo if name == "ppo" else run_trpo)(a, ids))

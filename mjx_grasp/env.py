@@ -278,7 +278,7 @@ class GraspEnv:
     def step(self, state: State, action: jax.Array) -> State:
         """One control step of every scene; the last one of the episode also runs the drop test."""
         cfg = self.cfg
-        a = jnp.clip(jnp.nan_to_num(action), -1.0, 1.0)
+        a = read_action(action)
         t = state.info["t"] + 1
         last = t >= cfg.episode_steps
         # Control steps to simulate: the policy's, plus on the last step both drop-test phases. One loop
@@ -459,6 +459,11 @@ class GraspEnv:
             parts.append(q["link_forces"].reshape(self.num_envs, CONTACT_SIZE))
         obs = jnp.concatenate(parts, axis=-1)
         return jnp.where(jnp.isfinite(obs), obs, 0.0)
+
+
+def read_action(action: jax.Array) -> jax.Array:
+    """The policy's action [B, 4] as the motors take it: NaN and +-inf read as 0, the rest clipped to [-1, 1]."""
+    return jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
 
 
 def make_env(objects: Sequence[str | objects_lib.ObjectModel] | str | objects_lib.ObjectModel = ("drill",),

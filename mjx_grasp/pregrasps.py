@@ -115,6 +115,11 @@ class PregraspSet:
     def content_hash(self) -> str:
         return content_hash(self)
 
+    def pose_hash(self) -> str:
+        """`content_hash` without the physics scores: what two tests on "the same pre-grasps" must share (a score
+        pass changes the content hash, not the poses)."""
+        return content_hash(self, tuple(f for f in _FIELDS if f != "score"))
+
 
 def from_object_pose_in_hand(name: str, obj_pos: np.ndarray, obj_quat: np.ndarray, spread: np.ndarray,
                              train: np.ndarray | None = None, score: np.ndarray | None = None,
@@ -162,11 +167,11 @@ def _canonical(name: str, a) -> np.ndarray:
     return np.where(np.isnan(a), np.nan, a)  # one NaN bit pattern
 
 
-def content_hash(pset: PregraspSet) -> str:
+def content_hash(pset: PregraspSet, fields: tuple[str, ...] = _FIELDS) -> str:
     """Hex SHA-256 of the object name, the format version and the six arrays (dtype, shape and bytes)."""
     h = hashlib.sha256()
     h.update(f"mjx_grasp.pregrasps/v{FORMAT_VERSION}\0{pset.object}\0".encode())
-    for name in _FIELDS:
+    for name in fields:
         a = _canonical(name, getattr(pset, name))
         h.update(f"{name}\0{a.dtype.str}\0{a.shape}\0".encode())
         h.update(a.tobytes())

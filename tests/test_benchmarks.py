@@ -135,6 +135,8 @@ def test_ppo_vs_trpo_table_plot_and_bad_flags(tmp_path, capsys):
     pooled = ppo_vs_trpo.main(["--pool", *map(str, paths), "--out", str(tmp_path / "pool")])
     assert pooled["first_held"] == [2, 5] and pooled["second_held"] == [3, 0] and pooled["seeds"] == 2
     assert pooled["difference_points"] == 20.0 and (pooled["first_only"], pooled["second_only"]) == (6, 2)
+    assert pooled["stat_test"] == "random-effects t" and pooled["df"] > 0 and 0 < pooled["p"] < 1   # 2 seeds
+    assert pair["stat_test"] == "exact McNemar" and pair["p"] == pair["mcnemar_p"]                    # 1 seed
     assert json.loads((tmp_path / "pool" / "pooled.json").read_text())["paired_end"] == pooled
     # the curves differ in length (PPO tested twice, TRPO once): the end only
     assert [p["difference_points"] for p in pooled["by_test"]] == [20.0]
@@ -145,6 +147,13 @@ def test_ppo_vs_trpo_table_plot_and_bad_flags(tmp_path, capsys):
         ppo_vs_trpo.main(["--pool", *map(str, paths), "--out", str(tmp_path / "pool")])
     err = capsys.readouterr().err
     assert e.value.code == 2 and "differs" in err and "budget_s" in err
+    for path, pose in zip(paths, ("a" * 64, "b" * 64)):   # the same budget and ids, but other pre-grasp poses
+        rec = json.loads(path.read_text())
+        rec["args"]["budget_s"], rec["pregrasps_pose_sha256"] = 30.0, pose
+        path.write_text(json.dumps(rec))
+    with pytest.raises(SystemExit) as e:
+        ppo_vs_trpo.main(["--pool", *map(str, paths), "--out", str(tmp_path / "pool")])
+    assert e.value.code == 2 and "different pre-grasp sets" in capsys.readouterr().err
     pytest.importorskip("matplotlib")
     ppo_vs_trpo.plot(results, tmp_path / "p.png", "title")
     assert (tmp_path / "p.png").stat().st_size > 0
@@ -173,6 +182,26 @@ def test_ppo_vs_trpo_pairs_every_test_when_the_curves_line_up():
     seeds[1][0]["curve"].pop(1)                                       # one curve shorter: the end only
     (end,) = ppo_vs_trpo.paired_by_test(seeds, np.arange(10))
     assert end["test"] == "last" and end["difference_points"] == -35.0
+
+
+def test_verdict_calibration_scores_every_rule_on_known_truths(tmp_path, capsys):
+    import verdict_calibration as vc
+
+    rows = vc.main(["--tables", "40", "--pregrasps", "30", "--spreads", "0", "0.2", "--resamples", "200",
+                    "--out", str(tmp_path / "c.json")])
+    assert [(r["design"], r["spread"]) for r in rows] == [(d, s) for d in ("learned vs learned", "learned vs baseline")
+                                                          for s in (0.0, 0.2)]
+    assert all(0 <= r[rule] <= 1 for r in rows for rule in vc.RULES)
+    wide = rows[1]   # two learned columns whose seeds spread by 20 points, no true difference
+    assert wide["pooled McNemar"] > wide["random-effects t"]          # pooling seeds calls the spread a difference
+    assert "| learned vs baseline | 3 | 30 | 20 |" in capsys.readouterr().out
+    assert json.loads((tmp_path / "c.json").read_text())["rows"] == rows
+    strong = vc.main(["--tables", "20", "--pregrasps", "60", "--spreads", "0", "--effect", "0.4"])
+    assert all(r["random-effects t"] >= 0.9 for r in strong)           # a 40-point difference is found
+    for argv in (["--seeds", "1"], ["--pregrasps", "1"], ["--effect", "1.5"]):
+        with pytest.raises(SystemExit) as e:
+            vc.main(argv)
+        assert e.value.code == 2
 
 
 def test_adapter_throughput_table_compares_with_native():
@@ -245,6 +274,8 @@ def test_learner_variants_paired_comparison_over_seeds():
     assert c["seeds"] == [0, 1] and (c["a_only"], c["b_only"]) == (3, 1)
     assert abs(c["diff"] - 100 * (4 - 2) / 12) < 1e-9 and c["ci95"][0] <= c["diff"] <= c["ci95"][1]
     assert abs(c["mcnemar_p"] - 0.625) < 1e-12          # exact two-sided binomial, 3 of 4 discordant pairs
+    assert c["test"] == "random-effects t" and 0 < c["p"] <= 1 and c["df"] > 0   # the verdict's test: 2 seeds
+    assert lv.paired(record, "a", "b")["p"] == c["p"]
     assert lv.paired(record, "c", "b")["seeds"] == [0]
     with pytest.raises(ValueError, match="no seed"):
         lv.paired(record, "a", "missing")

@@ -151,6 +151,12 @@ def _settled_grasp(env):
     return s, m, d
 
 
+def test_non_finite_actions_read_as_zero_and_the_rest_are_clipped():
+    a = jnp.array([[jnp.nan, jnp.inf, -jnp.inf, 0.3], [2.0, -3.0, -0.5, 1.0]])
+    np.testing.assert_array_equal(np.asarray(env_lib.read_action(a)),
+                                  np.array([[0, 0, 0, 0.3], [1, -1, -0.5, 1]], np.float32))
+
+
 def test_link_forces_match_c_mujoco_and_point_away_from_the_object(setup):
     env = setup[0]
     s, m, d = _settled_grasp(env)

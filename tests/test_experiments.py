@@ -58,6 +58,54 @@ def test_mcnemar_exact_p_value_of_a_hand_made_outcome_table():
         ex.mcnemar(a2, b2[:, :5])
 
 
+def test_paired_t_of_hand_made_crossed_tables():
+    """Two seeds x 4 pre-grasps, d = a - b. (1) d = [[1,1,1,1],[1,0,0,0]]: mean 5/8, two-way ANOVA mean squares
+    seeds 1.125, pre-grasps 0.125, residual 0.125, so only the seed component is kept: var = 1.125 / 8,
+    se 0.375, 1 df, t = 5/3, p = 2 (1/2 - atan(5/3) / pi). (2) d = [[1,0,0,1],[1,0,0,0]]: seeds 0.125 (not above
+    the residual's 0.125), pre-grasps 0.4583: var = 0.4583 / 8 on 3 df."""
+    a = np.array([[1, 1, 1, 1], [1, 0, 0, 0]], bool)
+    t = ex.paired_t(a, np.zeros((2, 4), bool), shared_seeds=True)
+    assert t.diff == pytest.approx(62.5) and t.se == pytest.approx(37.5) and t.df == pytest.approx(1.0)
+    assert t.p == pytest.approx(2 * (0.5 - math.atan(5 / 3) / math.pi), rel=1e-9)
+    assert t.hi - t.diff == pytest.approx(37.5 * 12.7062047, rel=1e-6)        # t(0.975, 1 df)
+    a = np.array([[1, 1, 0, 1], [1, 1, 0, 0]], bool)
+    b = np.array([[0, 1, 0, 0], [0, 1, 0, 0]], bool)
+    t = ex.paired_t(a, b, shared_seeds=True)
+    assert t.diff == pytest.approx(37.5) and t.df == pytest.approx(3.0)
+    assert t.se == pytest.approx(100 * (0.4583333333 / 8) ** 0.5, rel=1e-6)
+
+
+def test_paired_t_reduces_to_the_paired_t_test_and_copied_seeds_add_no_evidence():
+    from scipy.stats import ttest_rel
+
+    a, b = _outcomes(20, 40)[0], _outcomes(12, 40, shift=14)[0]
+    one = ex.paired_t(a[None], b[None], shared_seeds=True)
+    assert one.p == pytest.approx(ttest_rel(a.astype(float), b.astype(float)).pvalue, rel=1e-9) and one.df == 39
+    three = ex.paired_t(np.repeat(a[None], 3, 0), b[None], shared_seeds=True)   # 3 identical seeds, one baseline
+    assert (three.diff, three.lo, three.hi, three.p, three.df) == pytest.approx((one.diff, one.lo, one.hi, one.p, 39))
+    assert ex.mcnemar(np.repeat(a[None], 3, 0), b[None]).p < one.p / 10      # pooling counts each pair 3 times
+    nested = np.random.default_rng(0).random((3, 40)) < 0.5                 # Table I: the per-pre-grasp means
+    t = ex.paired_t(nested, np.zeros((3, 40), bool), shared_seeds=False)
+    assert t.p == pytest.approx(ttest_rel(nested.mean(0), np.zeros(40)).pvalue, rel=1e-9) and t.df == 39
+
+
+def test_verdicts_over_seeds_count_the_seed_spread():
+    """No true difference, 3 seeds a column whose success rates spread by 15 points: McNemar on the pairs pooled
+    over seeds calls 'significant' in 42 % of 200 such tables, the verdict (random-effects t) in 6.5 %."""
+    rng = np.random.default_rng(0)
+    pooled = resolved = 0
+    for _ in range(200):
+        q = rng.beta(0.6, 0.9, 60)
+        tables = [rng.random((3, 60)) < np.clip(q + rng.normal(0, 0.15, (3, 1)), 0, 1) for _ in range(2)]
+        a, b = (ex.Cell("C", k=int(t.sum()), n=t.size, per_seed=[(int(r.sum()), 60) for r in t], outcomes=t)
+                for t in tables)
+        c = ex.compare(a, b)
+        assert c["test"] == "random-effects t" and c["seeds"] == 3
+        pooled += c["mcnemar"]["p"] < 0.05
+        resolved += c["verdict"] != "not resolved"
+    assert pooled > 60 and resolved < 24
+
+
 def test_bootstrap_intervals_of_crossed_and_nested_seeds():
     """Two seeds, one holding every pre-grasp and one none: crossed seeds (one policy over all pre-grasps) put
     the seed-to-seed spread into the interval; nested ones (Table I's own policies a pre-grasp) travel with their
@@ -169,7 +217,7 @@ def test_outputs_of_a_synthetic_table(tmp_path, table):
     assert len(rows) == 2 * len(ex.columns(table))
     assert [r["column"] for r in rows[: len(ex.columns(table))]] == list(ex.columns(table))
     md = paths["md"].read_text()
-    assert "| object |" in md and "n/a" in md and "## Verdict" in md and "McNemar p" in md
+    assert "| object |" in md and "n/a" in md and "## Verdict" in md and "t p = " in md   # 2 seeds: the t-test
     assert md.splitlines()[2] == ("**preset `tiny`: T = 8 steps of 10 ms (0.08 s) + 2 x 0.1 s drop test; 2 TRPO "
                                   "iterations; not the paper's episode (a CPU / --quick size)**")
     assert rows[0]["preset"] == "tiny" and rows[0]["episode_steps"] == "8" and rows[0]["iterations"] == "2"
@@ -237,6 +285,14 @@ def test_merge_takes_each_learned_cell_from_the_run_that_trained_it(tmp_path):
         ex.merge(2, sources, tmp_path / "bad", rescore=False)
     with pytest.raises(ValueError, match="not found"):
         ex.merge(2, [tmp_path / "nowhere"], tmp_path / "bad")
+    # The same ids of another pre-grasp set (their poses' hashes differ) are not the same pre-grasps.
+    other["rows"]["drill"]["cells"]["CT"]["k"] -= 1
+    for src, pose in (("drillC", "a" * 64), ("drill-C", "b" * 64)):
+        rec = json.loads((tmp_path / src / "table2.json").read_text())
+        rec["rows"]["drill"]["pregrasps_pose_sha256"] = pose
+        (tmp_path / src / "table2.json").write_text(json.dumps(rec))
+    with pytest.raises(ValueError, match="another pre-grasp set"):
+        ex.merge(2, sources, tmp_path / "bad", rescore=False)
 
 
 def test_merge_takes_ct_from_the_run_that_computed_it(tmp_path):
@@ -456,7 +512,8 @@ def test_every_table_and_column_on_a_faked_learner(tmp_path, fake_learner):
         assert row["CT"].detail["ct"]["action"] == list(ex.PAPER_CT_ACTION) and row["CT (tuned)"].available
         for claim in res[t]["verdicts"].values():
             assert all("verdict" in pair for pair in claim["pairs"])
-    assert all("McNemar p" in pair["text"] for pair in res[2]["verdicts"]["learned > CT"]["pairs"])
+    assert all("t p = " in pair["text"] and "2 seeds" in pair["text"]      # 2 seeds: the random-effects t-test
+               for pair in res[2]["verdicts"]["learned > CT"]["pairs"])
     # Regenerated from the checkpoints (through the command line's settings reader): the same tables.
     jobs = ex_cli.regenerated(ex_cli.parser().parse_args(["--table", "1", "2", "3", "--from-checkpoints",
                                                           str(tmp_path)]), ex_cli.parser())
@@ -566,7 +623,7 @@ def test_quick_table_end_to_end(quick_run, table):
     assert list(tr["train_success"]) == ["-C", "C"]                  # Table III's: Table II's training
     assert all(len(v) == tr["iterations_done"] and all(0 <= x <= 1 for x in v) for v in tr["train_success"].values())
     md = (out / f"table{table}.md").read_text()
-    assert "trained as runs of one program" in md and "| donut |" in md and "McNemar p" in md
+    assert "trained as runs of one program" in md and "| donut |" in md and ("t p = " if SEEDS > 1 else "McNemar p") in md
     assert "**preset `tiny`: T = 8 steps" in md
     if table == 3:  # the -N policies are Table II's, trained once, tested under noise
         t2 = json.loads((out / "table2.json").read_text())["rows"]["donut"]["cells"]

@@ -261,6 +261,9 @@ def test_round_trip(tmp_path, small):
     assert back.train.dtype == bool
     assert back.meta == json.loads(json.dumps(scored.meta))
     assert back.content_hash() == scored.content_hash() != small.content_hash()
+    assert scored.pose_hash() == small.pose_hash()              # scoring changes the content, not the poses
+    moved = dataclasses.replace(small, palm_pos=small.palm_pos + 1e-6)
+    assert moved.pose_hash() != small.pose_hash()
 
 
 def test_pose_inverse(small):

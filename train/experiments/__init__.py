@@ -15,10 +15,11 @@ from train.experiments.paper import (BASELINE_COLUMNS, GAIN_CLAIM, LEARNED, PAPE
                                      pair_layout, paper_value, partner)
 from train.experiments.report import csv_text, markdown, plot, plot_curves, print_summary, write_table
 from train.experiments.runner import Runner, plateaued
-from train.experiments.stats import bootstrap_difference, bootstrap_gap, bootstrap_mean, mcnemar
+from train.experiments.stats import (bootstrap_difference, bootstrap_gap, bootstrap_mean, compare_paired, mcnemar,
+                                     paired_t, t_gap)
 
 __all__ = ["BASELINE_COLUMNS", "FULL", "GAIN_CLAIM", "LEARNED", "PAPER", "PAPER_CT_ACTION", "QUICK", "TEST_NOISE",
            "TITLES", "Cell", "ExperimentConfig", "Runner", "bootstrap_difference", "bootstrap_gap", "bootstrap_mean",
-           "cell_from_dict", "columns", "compare", "csv_text", "learned_cell", "markdown", "mcnemar", "merge",
+           "cell_from_dict", "columns", "compare", "compare_paired", "csv_text", "learned_cell", "markdown", "mcnemar", "merge", "paired_t",
            "p_cell", "pair_layout", "paper_value", "partner", "plateaued", "plot", "plot_curves", "print_summary",
-           "verdicts", "wilson", "write_table"]
+           "t_gap", "verdicts", "wilson", "write_table"]

@@ -140,8 +140,8 @@ def p_cell(pset, ids: np.ndarray, paper: float | None) -> Cell:
 
 
 def _verdict(lo: float, hi: float, p: float | None = None) -> str:
-    """Resolved only when the 95 % interval of the difference excludes 0 and, where there is one, the exact
-    test agrees (p < 0.05)."""
+    """Resolved only when the 95 % interval of the difference excludes 0 and, where there is one, the test
+    agrees (p < 0.05)."""
     significant = p is None or p < stats.ALPHA
     if significant and lo > 0:
         return "holds (resolved)"
@@ -151,33 +151,34 @@ def _verdict(lo: float, hi: float, p: float | None = None) -> str:
 
 
 def compare(a: Cell, b: Cell) -> dict:
-    """Is a > b on the same pre-grasps? {"verdict", "diff", "ci95", "mcnemar"}: the verdict is 'holds
-    (resolved)', 'reversed (resolved)', 'not resolved' (`_verdict`) or 'n/a' (a cell missing, or no per-pre-grasp
-    outcomes to pair)."""
+    """Is a > b on the same pre-grasps? {"verdict", "diff", "ci95", "test", "p", "df", "seeds", "mcnemar"}
+    (`stats.compare_paired`): the verdict is 'holds (resolved)', 'reversed (resolved)', 'not resolved'
+    (`_verdict`) or 'n/a' (a cell missing, or no per-pre-grasp outcomes to pair)."""
     if not (a.available and b.available) or a.outcomes is None or b.outcomes is None:
         return {"verdict": "n/a"}
     try:
-        test = stats.mcnemar(a.outcomes, b.outcomes)
+        c = stats.compare_paired(a.outcomes, b.outcomes, a.shared_seeds and b.shared_seeds)
     except ValueError as e:
         return {"verdict": "n/a", "why": str(e)}
-    diff, lo, hi = stats.bootstrap_difference(a.outcomes, b.outcomes, a.shared_seeds and b.shared_seeds)
-    return {"verdict": _verdict(lo, hi, test.p), "diff": round(diff, 3), "ci95": [round(lo, 3), round(hi, 3)],
-            "mcnemar": dataclasses.asdict(test)}
+    return {"verdict": _verdict(c.lo, c.hi, c.p), "diff": round(c.diff, 3), "ci95": [round(c.lo, 3), round(c.hi, 3)],
+            "test": c.test, "p": c.p, "df": c.df, "seeds": c.seeds, "mcnemar": dataclasses.asdict(c.mcnemar)}
 
 
 def _pair_text(name: str, x: str, y: str, cx: Cell, cy: Cell, c: dict) -> str:
     if c["verdict"] == "n/a":
         return f"{name}: {x} {cx.text()} vs {y} {cy.text()}: n/a" + (f" ({c['why']})" if "why" in c else "")
     m = c["mcnemar"]
+    pairs = f"{m['a_only']} vs {m['b_only']} discordant of {m['pairs']} pairs"
+    test = (f"McNemar p = {c['p']:.3g} ({pairs})" if c.get("df") is None else
+            f"t p = {c['p']:.3g} ({c['seeds']} seeds, {c['df']:.1f} df; {pairs} pooled)")
     return (f"{name}: {x} - {y} = {c['diff']:+.1f} points [{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}] "
-            f"({x} {cx.pct:.1f}, {y} {cy.pct:.1f}); McNemar p = {m['p']:.3g} ({m['a_only']} vs {m['b_only']} "
-            f"discordant of {m['pairs']} pairs): {c['verdict']}")
+            f"({x} {cx.pct:.1f}, {y} {cy.pct:.1f}); {test}: {c['verdict']}")
 
 
 def gain_claim(rows: dict) -> dict | None:
     """Table III: is the drill's gain of `GAIN_CLAIM` (x - y on its own pre-grasps) larger than every other
-    object's? One comparison an other object, decided by the 95 % interval of the gap (no exact test: the
-    objects' pre-grasps differ); None without the drill."""
+    object's? One comparison an other object, decided by the 95 % interval of the gap (bootstrap with
+    one seed, t with several; no McNemar test: the objects' pre-grasps differ); None without the drill."""
     target, x, y = GAIN_CLAIM
     if target not in rows:
         return None
@@ -196,7 +197,12 @@ def gain_claim(rows: dict) -> dict | None:
             continue
         ct, co = rows[target]["cells"], rows[name]["cells"]
         shared = all(c.shared_seeds for c in (ct[x], ct[y], co[x], co[y]))
-        gap, lo, hi = stats.bootstrap_gap((ct[x].outcomes, ct[y].outcomes), (co[x].outcomes, co[y].outcomes), shared)
+        pairs = ((ct[x].outcomes, ct[y].outcomes), (co[x].outcomes, co[y].outcomes))
+        if max(o.shape[0] for pair in pairs for o in pair) == 1:
+            gap, lo, hi = stats.bootstrap_gap(*pairs, shared)
+        else:   # several seeds: the t interval counts their spread (stats.t_gap)
+            t = stats.t_gap(*pairs, shared)
+            gap, lo, hi = t.diff, t.lo, t.hi
         v = _verdict(lo, hi)
         counts[v] += 1
         gt, go = ct[x].pct - ct[y].pct, co[x].pct - co[y].pct

@@ -55,10 +55,19 @@ def merge(table: int, sources: Sequence[str | os.PathLike], out: str | os.PathLi
             cells = _cells(table, row)
             if name not in rows:
                 rows[name] = {"pregrasp_ids": row["pregrasp_ids"], "cells": cells}
+                if "pregrasps_pose_sha256" in row:
+                    rows[name]["pregrasps_pose_sha256"] = row["pregrasps_pose_sha256"]
                 continue
             have = rows[name]["cells"]
             if row["pregrasp_ids"] != rows[name]["pregrasp_ids"]:
                 raise ValueError(f"{path}: {name} was tested on other pre-grasps than in an earlier run")
+            # The same ids of a regenerated set are other poses: tables written since 2026-12-18 carry the poses'
+            # hash (older ones cannot be checked and are merged as before).
+            mine, theirs = row.get("pregrasps_pose_sha256"), rows[name].get("pregrasps_pose_sha256")
+            if mine and theirs and mine != theirs:
+                raise ValueError(f"{path}: {name} was tested on another pre-grasp set (pose hash {mine[:12]}, an "
+                                 f"earlier run {theirs[:12]}): not the same pre-grasps")
+            rows[name].setdefault("pregrasps_pose_sha256", mine)
             for c, cell in cells.items():
                 if cell.skipped:              # "not run" here (--columns, --skip-ct): another run has it
                     continue

@@ -86,11 +86,14 @@ def markdown(result: dict, settings: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-VERDICT_RULE = ("Each comparison is on the same test pre-grasps: the difference in points with its 95 % paired "
-                "bootstrap interval (pre-grasps resampled jointly for both columns, seeds within each), and the "
-                "exact McNemar test of the per-pre-grasp outcomes pooled over seeds. It is resolved when the "
-                "interval excludes 0 and p < 0.05; the drill's largest gain compares objects, whose pre-grasps "
-                "differ, by the interval alone.")
+VERDICT_RULE = ("Each comparison is on the same test pre-grasps: the difference in points with its 95 % interval "
+                "and a paired test. One seed: the paired bootstrap interval (pre-grasps resampled jointly for both "
+                "columns) and the exact McNemar test. Several seeds: a t-test whose variance counts the seed-to-seed "
+                "spread of the training as well as the pre-grasp sample (seeds and pre-grasps as random effects, "
+                "Satterthwaite degrees of freedom), with its t interval; McNemar's pooled counts are shown, not "
+                "tested, as pooling treats a pre-grasp's seeds as independent. It is resolved when the interval "
+                "excludes 0 and p < 0.05; the drill's largest gain compares objects, whose pre-grasps differ, by "
+                "the interval alone.")
 
 
 def _settings_line(table: int, s: dict) -> str:
@@ -244,8 +247,9 @@ def print_summary(result: dict) -> None:
     if any(not row["cells"]["P>0.5"].available for row in result["rows"].values()):
         print("  P>0.5: n/a - the stored physics scores are NaN (not computed yet; python -m mjx_grasp.baselines "
               "--compute-scores writes them)")
-    print(f"Verdict, Table {table} (paired on the same pre-grasps: difference [95 % bootstrap interval], exact "
-          f"McNemar p; resolved when the interval excludes 0 and p < 0.05):")
+    print(f"Verdict, Table {table} (paired on the same pre-grasps: difference [95 % interval] and p of the exact "
+          f"McNemar test, one seed, or the random-effects t-test, several; resolved when the interval excludes 0 "
+          f"and p < 0.05):")
     for claim, v in result["verdicts"].items():
         print(f"  {claim}: {v['summary']}")
         for p in v["pairs"]:

@@ -427,7 +427,8 @@ class Runner:
                 cells[column] = (Cell(column, paper=paper, note="not run (--skip-ct / --no-ct-tuned)", skipped=True)
                                  if off else self.ct_cell(name, ids, paper, mode))
             cells = {col: cells[col] for col in columns(table)}
-            rows[name] = {"pregrasp_ids": [int(i) for i in ids], "cells": cells}
+            rows[name] = {"pregrasp_ids": [int(i) for i in ids], "pregrasps_pose_sha256": self.pset(name).pose_hash(),
+                          "cells": cells}
         result = {"table": table, "title": TITLES[table], "rows": rows, "seconds": round(time.perf_counter() - t0, 1)}
         result["verdicts"] = verdicts(table, rows)
         write_table(self.out, table, result, self.settings())

@@ -1,6 +1,7 @@
 """Statistics of the tables on per-pre-grasp outcomes: a cell's interval over seeds and pre-grasps, and the
-paired comparison of two cells tested on the same pre-grasps (exact McNemar test, paired bootstrap of the
-difference). docs/training.md, "Experiments", says why these and how the verdicts use them.
+paired comparison of two cells tested on the same pre-grasps (one seed: exact McNemar test and paired bootstrap
+of the difference; several seeds: a t-test with seeds and pre-grasps as random effects, `paired_t`).
+docs/training.md, "Experiments", says why these and how the verdicts use them.
 
 An outcome table is a boolean array [S, P]: seed (policy) s tested once from pre-grasp p. `shared_seeds`
 says how the seeds relate to the pre-grasps: True (Tables II/III) when seed s is one policy tested on every
@@ -13,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy import stats as sps
 
 RESAMPLES = 4000      # bootstrap replicates: the 2.5 / 97.5 % quantiles move by < 0.3 points between seeds
 BOOT_SEED = 0         # fixed: a table regenerated from the same outcomes has the same intervals
@@ -107,3 +109,105 @@ def mcnemar(a: np.ndarray, b: np.ndarray) -> McNemar:
     a_only, b_only = int(np.sum(a & ~b)), int(np.sum(~a & b))
     p = 1.0 if a_only + b_only == 0 else float(binomtest(a_only, a_only + b_only, 0.5).pvalue)
     return McNemar(a_only, b_only, int(a.size), p)
+
+
+@dataclasses.dataclass(frozen=True)
+class PairedT:
+    """mean a - mean b in points with its 95 % t interval, standard error ``se`` (points), Satterthwaite degrees
+    of freedom ``df`` and two-sided ``p``: seeds and pre-grasps both random (`paired_t`)."""
+
+    diff: float
+    lo: float
+    hi: float
+    se: float
+    df: float
+    p: float
+    seeds: int
+
+
+def _mean_and_variance(d: np.ndarray, shared_seeds: bool) -> tuple[float, float, float]:
+    """(mean, variance of the mean, degrees of freedom) of the differences ``d`` [S, P].
+
+    Crossed seeds (S >= 2): the two-way random-effects model d_sp = mu + seed_s + pregrasp_p + e_sp, whose mean
+    has variance var_seed / S + var_pregrasp / P + var_e / (S P); the components come from the two-way ANOVA mean
+    squares (a negative one is set to 0), the degrees of freedom from Satterthwaite's rule (the quasi-F of Clark
+    1973 for subjects and items). Nested seeds, or one seed: the per-pre-grasp means are independent, P - 1 df."""
+    s, p = d.shape
+    if p < 2:
+        raise ValueError(f"{p} pre-grasp: no variance to test with")
+    mean = float(d.mean())
+    if not shared_seeds or s == 1:
+        m = d.mean(axis=0)
+        return mean, float(m.var(ddof=1)) / p, float(p - 1)
+    rows, cols = d.mean(axis=1), d.mean(axis=0)
+    ms_s = p * float(np.sum((rows - mean) ** 2)) / (s - 1)
+    ms_p = s * float(np.sum((cols - mean) ** 2)) / (p - 1)
+    ms_e = float(np.sum((d - rows[:, None] - cols[None, :] + mean) ** 2)) / ((s - 1) * (p - 1))
+    keep_s, keep_p = ms_s > ms_e, ms_p > ms_e
+    terms = [(ms_s, s - 1)] * keep_s + [(ms_p, p - 1)] * keep_p + [(ms_e, (s - 1) * (p - 1))]
+    coef = [1.0] * (keep_s + keep_p) + [1.0 - keep_s - keep_p]
+    var = sum(c * ms for c, (ms, _) in zip(coef, terms)) / (s * p)
+    denom = sum((c * ms / (s * p)) ** 2 / dof for c, (ms, dof) in zip(coef, terms))
+    return mean, var, (var ** 2 / denom if denom > 0 else float(s - 1))
+
+
+def _t_result(mean: float, var: float, df: float, seeds: int) -> PairedT:
+    if var <= 0:   # every pair differs by the same amount
+        return PairedT(100 * mean, 100 * mean, 100 * mean, 0.0, df, 1.0 if mean == 0 else 0.0, seeds)
+    se = var ** 0.5
+    half = float(sps.t.ppf(1 - ALPHA / 2, df)) * se
+    p = float(2 * sps.t.sf(abs(mean) / se, df))
+    return PairedT(100 * mean, 100 * (mean - half), 100 * (mean + half), 100 * se, df, p, seeds)
+
+
+def paired_t(a: np.ndarray, b: np.ndarray, shared_seeds: bool) -> PairedT:
+    """Is mean a > mean b for outcome tables ``a``, ``b`` [S, P] on the same pre-grasps (seed s of a with seed s
+    of b, a one-seed table with every seed of the other)? A t-test on the paired differences whose variance
+    counts the seed-to-seed spread of the training as well as the pre-grasp sample (`_mean_and_variance`), unlike
+    McNemar's pooled pairs."""
+    a, b = paired_outcomes(a, b)
+    d = a.astype(np.float64) - b.astype(np.float64)
+    return _t_result(*_mean_and_variance(d, shared_seeds), seeds=d.shape[0])
+
+
+def t_gap(gain_a: tuple[np.ndarray, np.ndarray], gain_b: tuple[np.ndarray, np.ndarray],
+          shared_seeds: bool) -> PairedT:
+    """(gain of object A - gain of object B) with its t interval: each gain a `paired_t` difference on its own
+    object's pre-grasps, the two independent (Welch-Satterthwaite degrees of freedom)."""
+    ests = []
+    for x, y in (gain_a, gain_b):
+        x, y = paired_outcomes(x, y)
+        ests.append(_mean_and_variance(x.astype(np.float64) - y.astype(np.float64), shared_seeds))
+    (ma, va, da), (mb, vb, db) = ests
+    var = va + vb
+    denom = (va ** 2 / da if va > 0 else 0.0) + (vb ** 2 / db if vb > 0 else 0.0)
+    df = var ** 2 / denom if denom > 0 else min(da, db)
+    return _t_result(ma - mb, var, df, seeds=max(gain_a[0].shape[0], gain_b[0].shape[0]))
+
+
+@dataclasses.dataclass(frozen=True)
+class Comparison:
+    """The paired comparison a verdict reads: mean a - mean b in points with its 95 % interval and the two-sided
+    ``p`` of ``test``: one seed, the exact McNemar test with the paired bootstrap interval; several seeds, the
+    random-effects t-test (`paired_t`, ``df`` its degrees of freedom). ``mcnemar`` holds the discordant counts
+    (pooled over seeds when there are several: its p then ignores the seed-to-seed spread and is not used)."""
+
+    diff: float
+    lo: float
+    hi: float
+    p: float
+    test: str
+    df: float | None
+    seeds: int
+    mcnemar: McNemar
+
+
+def compare_paired(a: np.ndarray, b: np.ndarray, shared_seeds: bool) -> Comparison:
+    """Compare outcome tables ``a``, ``b`` [S, P] on the same pre-grasps (`Comparison`)."""
+    m = mcnemar(a, b)
+    seeds = max(np.shape(a)[0], np.shape(b)[0])
+    if seeds == 1:
+        diff, lo, hi = bootstrap_difference(a, b, shared_seeds)
+        return Comparison(diff, lo, hi, m.p, "exact McNemar", None, 1, m)
+    t = paired_t(a, b, shared_seeds)
+    return Comparison(t.diff, t.lo, t.hi, t.p, "random-effects t", round(t.df, 2), seeds, m)
