@@ -145,9 +145,11 @@ def test_asymmetric_critic_inputs_never_reach_the_policy():
         np.testing.assert_array_equal(a, b)
 
 
-def test_asymmetric_critic_sees_the_time_left_and_unmasked_inputs():
-    """Without info["critic_obs"] the critic's input is the unmasked observation + (T - t) / T."""
-    env = PointMassEnv(num_envs=4, episode_length=4, time_limit=True)
+@pytest.mark.parametrize("time_limit, left", [(False, [1.0, 0.75, 0.5, 0.25]), (True, [1.0] * 4)])
+def test_asymmetric_critic_sees_the_time_left_and_unmasked_inputs(time_limit, left):
+    """Without info["critic_obs"] the critic's input is the unmasked observation + (T - t) / T; where the end is a
+    truncation (a time limit that is not part of the task), a constant 1 instead of the time left."""
+    env = PointMassEnv(num_envs=4, episode_length=4, time_limit=time_limit)
     config = trpo.TRPOConfig(asymmetric_critic=True)
     seen = np.ones((1, env.observation_size), np.float32)
     seen[0, 4:6] = 0.0                                   # the policy does not see the goal; the critic does
@@ -157,7 +159,7 @@ def test_asymmetric_critic_sees_the_time_left_and_unmasked_inputs():
     traj, _ = trpo.rollout(env, state.policy, state.value, state.normaliser, *keys,
                            critic_normaliser=state.critic_normaliser)
     np.testing.assert_array_equal(traj.critic_obs[0, :, :, :-1], traj.obs[0])
-    np.testing.assert_allclose(traj.critic_obs[0, :, 0, -1], [1.0, 0.75, 0.5, 0.25])
+    np.testing.assert_allclose(traj.critic_obs[0, :, 0, -1], left)
 
 
 # -------------------------------------------------------------------------------------- (3) value fit

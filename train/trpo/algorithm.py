@@ -201,10 +201,15 @@ def _scaled_value(value: nets.ValueParams, scale: ValueScale | None, nobs: jax.A
 
 def _critic_input(state: EnvState, t: jax.Array, horizon: int) -> jax.Array:
     """The asymmetric critic's raw input [B, C]: info["critic_obs"] (else the observation) and the fraction of
-    the episode left, (T - t) / T for the state before step t (0 for the state after the last step)."""
+    the episode left, (T - t) / T for the state before step t (0 for the state after the last step); a constant 1
+    for an env whose end is a truncation (info["truncation"])."""
     info = getattr(state, "info", None) or {}
     source = info["critic_obs"] if "critic_obs" in info else state.obs
-    left = jnp.full((source.shape[0], 1), (horizon - t) / horizon, jnp.float32)
+    # A time limit that truncates is not part of the task: the value bootstrapped past it must not depend on the
+    # time left (Pardo et al. 2018, "Time limits in RL"), and V(s_T) at 0 left would be read off inputs never
+    # trained on. The column stays (one input size for every env), uninformative.
+    frac = 1.0 if "truncation" in info else (horizon - t) / horizon
+    left = jnp.full((source.shape[0], 1), frac, jnp.float32)
     return jnp.concatenate([source.astype(jnp.float32), left], axis=-1)
 
 
