@@ -129,15 +129,22 @@ def test_cell_mean_over_seeds_and_its_interval():
     assert (c.k, c.n, c.seeds) == (3, 8, 2)
     assert c.pct == pytest.approx(100 * (0.5 + 0.25) / 2)
     lo, hi = c.ci
-    assert 0 <= lo < c.pct < hi <= 100 and c.interval == "bootstrap"
+    assert 0 <= lo < c.pct < hi <= 100 and c.interval == "t"
     wlo, whi = (100 * v for v in ex.wilson(3, 8))
     assert lo <= wlo and hi >= whi                                   # widened to hold the pooled Wilson interval
+    # Two seeds far apart (10 and 90 % of 10 pre-grasps): the t interval over seeds is far wider than Wilson's
+    # of the 20 pooled trials, and is cut to [0, 100].
+    apart = ex.learned_cell("C", [np.arange(10) < 1, np.arange(10) < 9], np.arange(10), None)
+    assert apart.ci == (0.0, 100.0) and apart.pct == pytest.approx(50.0)
+    t = ex.t_mean(apart.outcomes, True)
+    # seeds' means 10 and 90 %: the seed term dominates, se ~ 40 points on ~1 df
+    assert t.df == pytest.approx(1.0, abs=0.05) and t.se == pytest.approx(40.0, rel=0.01)
     assert c.detail["held_ids_per_seed"] == [[10, 11], [10]]
     assert "2 seeds" in c.text() and "n=8" in c.text()
     one = ex.learned_cell("C", [np.array([1, 1, 0, 0], bool)], np.arange(4), None)
     assert one.interval == "wilson" and one.ci == pytest.approx(tuple(100 * v for v in ex.wilson(2, 4)))
     d = c.as_dict()
-    assert d["outcomes"] == ["1100", "1000"] and d["interval"] == "bootstrap"
+    assert d["outcomes"] == ["1100", "1000"] and d["interval"] == "t"
     back = ex.cell_from_dict(d)
     assert np.array_equal(back.outcomes, c.outcomes) and back.ci == c.ci
     old = {k: v for k, v in d.items() if k not in ("outcomes", "shared_seeds")}   # a table written before outcomes
@@ -598,7 +605,7 @@ def test_quick_table_end_to_end(quick_run, table):
         assert c["n"] == n_ids * seeds and 0 <= c["k"] <= c["n"] and c["seeds"] == seeds
         assert 0.0 <= c["ci95_low"] <= c["pct"] <= c["ci95_high"] <= 100.0
         if col not in ex.BASELINE_COLUMNS:
-            assert c["interval"] == "bootstrap" and len(c["outcomes"]) == SEEDS
+            assert c["interval"] == "t" and len(c["outcomes"]) == SEEDS
             tr = c["training"]
             assert tr["iterations"] == ITERATIONS and tr["wall_s"] > 0
             assert tr["stopped"] in ("plateau", "budget") and tr["iterations_done"] == (

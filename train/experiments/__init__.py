@@ -16,10 +16,10 @@ from train.experiments.paper import (BASELINE_COLUMNS, GAIN_CLAIM, LEARNED, PAPE
 from train.experiments.report import csv_text, markdown, plot, plot_curves, print_summary, write_table
 from train.experiments.runner import Runner, plateaued
 from train.experiments.stats import (bootstrap_difference, bootstrap_gap, bootstrap_mean, compare_paired, mcnemar,
-                                     paired_t, t_gap)
+                                     paired_t, t_gap, t_mean)
 
 __all__ = ["BASELINE_COLUMNS", "FULL", "GAIN_CLAIM", "LEARNED", "PAPER", "PAPER_CT_ACTION", "QUICK", "TEST_NOISE",
            "TITLES", "Cell", "ExperimentConfig", "Runner", "bootstrap_difference", "bootstrap_gap", "bootstrap_mean",
            "cell_from_dict", "columns", "compare", "compare_paired", "csv_text", "learned_cell", "markdown", "mcnemar", "merge", "paired_t",
            "p_cell", "pair_layout", "paper_value", "partner", "plateaued", "plot", "plot_curves", "print_summary",
-           "t_gap", "verdicts", "wilson", "write_table"]
+           "t_gap", "t_mean", "verdicts", "wilson", "write_table"]

@@ -56,9 +56,10 @@ class Cell:
 
     @property
     def interval(self) -> str:
-        """Which 95 % interval `ci` is: 'wilson' (one seed: a binomial proportion over pre-grasps) or
-        'bootstrap' (several: over seeds and pre-grasps, widened to hold the pooled Wilson interval)."""
-        return "bootstrap" if self.seeds > 1 and self.outcomes is not None else "wilson"
+        """Which 95 % interval `ci` is: 'wilson' (one seed: a binomial proportion over pre-grasps) or 't'
+        (several: the random-effects t interval over seeds and pre-grasps, `stats.t_mean`, widened to hold the
+        pooled Wilson interval and cut to [0, 100])."""
+        return "t" if self.seeds > 1 and self.outcomes is not None else "wilson"
 
     @property
     def ci(self) -> tuple[float, float]:
@@ -66,9 +67,9 @@ class Cell:
         if not self.available:
             return float("nan"), float("nan")
         lo, hi = (100.0 * x for x in wilson(self.k, self.n))
-        if self.interval == "bootstrap":
-            blo, bhi = stats.bootstrap_mean(self.outcomes, self.shared_seeds)
-            lo, hi = min(lo, blo), max(hi, bhi)
+        if self.interval == "t":
+            t = stats.t_mean(self.outcomes, self.shared_seeds)
+            lo, hi = max(0.0, min(lo, t.lo)), min(100.0, max(hi, t.hi))
         return lo, hi
 
     def text(self) -> str:

@@ -170,6 +170,12 @@ def paired_t(a: np.ndarray, b: np.ndarray, shared_seeds: bool) -> PairedT:
     return _t_result(*_mean_and_variance(d, shared_seeds), seeds=d.shape[0])
 
 
+def t_mean(x: np.ndarray, shared_seeds: bool) -> PairedT:
+    """Mean success of an outcome table ``x`` [S, P] with its 95 % t interval, seeds and pre-grasps random (as
+    `paired_t` for a difference): the seed-to-seed spread counts, which a bootstrap over 3 seeds under-counts."""
+    return _t_result(*_mean_and_variance(np.asarray(x, np.float64), shared_seeds), seeds=np.shape(x)[0])
+
+
 def t_gap(gain_a: tuple[np.ndarray, np.ndarray], gain_b: tuple[np.ndarray, np.ndarray],
           shared_seeds: bool) -> PairedT:
     """(gain of object A - gain of object B) with its t interval: each gain a `paired_t` difference on its own
