@@ -112,9 +112,10 @@ def mcnemar(a: np.ndarray, b: np.ndarray) -> McNemar:
 
 
 @dataclasses.dataclass(frozen=True)
-class PairedT:
-    """mean a - mean b in points with its 95 % t interval, standard error ``se`` (points), Satterthwaite degrees
-    of freedom ``df`` and two-sided ``p``: seeds and pre-grasps both random (`paired_t`)."""
+class TResult:
+    """An estimate in points (a mean, or mean a - mean b) with its 95 % t interval, standard error ``se``
+    (points), Satterthwaite degrees of freedom ``df`` and two-sided ``p`` against 0: seeds and pre-grasps both
+    random (`paired_t`, `t_mean`, `t_gap`)."""
 
     diff: float
     lo: float
@@ -151,40 +152,41 @@ def _mean_and_variance(d: np.ndarray, shared_seeds: bool) -> tuple[float, float,
     return mean, var, (var ** 2 / denom if denom > 0 else float(s - 1))
 
 
-def _t_result(mean: float, var: float, df: float, seeds: int) -> PairedT:
+def _t_result(mean: float, var: float, df: float, seeds: int) -> TResult:
     if var <= 0:   # every pair differs by the same amount
-        return PairedT(100 * mean, 100 * mean, 100 * mean, 0.0, df, 1.0 if mean == 0 else 0.0, seeds)
+        return TResult(100 * mean, 100 * mean, 100 * mean, 0.0, df, 1.0 if mean == 0 else 0.0, seeds)
     se = var ** 0.5
     half = float(sps.t.ppf(1 - ALPHA / 2, df)) * se
     p = float(2 * sps.t.sf(abs(mean) / se, df))
-    return PairedT(100 * mean, 100 * (mean - half), 100 * (mean + half), 100 * se, df, p, seeds)
+    return TResult(100 * mean, 100 * (mean - half), 100 * (mean + half), 100 * se, df, p, seeds)
 
 
-def paired_t(a: np.ndarray, b: np.ndarray, shared_seeds: bool) -> PairedT:
+def paired_t(a: np.ndarray, b: np.ndarray, shared_seeds: bool) -> TResult:
     """Is mean a > mean b for outcome tables ``a``, ``b`` [S, P] on the same pre-grasps (seed s of a with seed s
     of b, a one-seed table with every seed of the other)? A t-test on the paired differences whose variance
     counts the seed-to-seed spread of the training as well as the pre-grasp sample (`_mean_and_variance`), unlike
     McNemar's pooled pairs."""
+    est = _difference_estimate(a, b, shared_seeds)
+    return _t_result(*est, seeds=max(np.shape(a)[0], np.shape(b)[0]))
+
+
+def _difference_estimate(a: np.ndarray, b: np.ndarray, shared_seeds: bool) -> tuple[float, float, float]:
+    """`_mean_and_variance` of a - b for the paired tables ``a``, ``b`` (`paired_outcomes`)."""
     a, b = paired_outcomes(a, b)
-    d = a.astype(np.float64) - b.astype(np.float64)
-    return _t_result(*_mean_and_variance(d, shared_seeds), seeds=d.shape[0])
+    return _mean_and_variance(a.astype(np.float64) - b.astype(np.float64), shared_seeds)
 
 
-def t_mean(x: np.ndarray, shared_seeds: bool) -> PairedT:
+def t_mean(x: np.ndarray, shared_seeds: bool) -> TResult:
     """Mean success of an outcome table ``x`` [S, P] with its 95 % t interval, seeds and pre-grasps random (as
     `paired_t` for a difference): the seed-to-seed spread counts, which a bootstrap over 3 seeds under-counts."""
     return _t_result(*_mean_and_variance(np.asarray(x, np.float64), shared_seeds), seeds=np.shape(x)[0])
 
 
 def t_gap(gain_a: tuple[np.ndarray, np.ndarray], gain_b: tuple[np.ndarray, np.ndarray],
-          shared_seeds: bool) -> PairedT:
+          shared_seeds: bool) -> TResult:
     """(gain of object A - gain of object B) with its t interval: each gain a `paired_t` difference on its own
     object's pre-grasps, the two independent (Welch-Satterthwaite degrees of freedom)."""
-    ests = []
-    for x, y in (gain_a, gain_b):
-        x, y = paired_outcomes(x, y)
-        ests.append(_mean_and_variance(x.astype(np.float64) - y.astype(np.float64), shared_seeds))
-    (ma, va, da), (mb, vb, db) = ests
+    (ma, va, da), (mb, vb, db) = (_difference_estimate(x, y, shared_seeds) for x, y in (gain_a, gain_b))
     var = va + vb
     denom = (va ** 2 / da if va > 0 else 0.0) + (vb ** 2 / db if vb > 0 else 0.0)
     df = var ** 2 / denom if denom > 0 else min(da, db)
