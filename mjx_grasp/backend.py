@@ -38,6 +38,13 @@ from mjx_grasp import contacts as contacts_lib
 IMPLS = ("jax", "warp")
 
 
+# Constraint rows a scene (WarpSizes.rows): DEFAULT_WARP_ROWS unless the object's full-torque closings were
+# measured to need more. The tape's wedges make up to 44 contacts (176 rows) while the fingers first close, so
+# 160 rows overflowed in 11 of its 150 test episodes (docs/physics.md, "Outcomes against C MuJoCo").
+DEFAULT_WARP_ROWS = 160
+VALIDATED_WARP_ROWS: dict[str, int] = {"tape": 320}
+
+
 @dataclasses.dataclass(frozen=True)
 class WarpSizes:
     """Buffer sizes of the warp backend, per scene. Overflow of either is flagged, never silent."""
@@ -47,12 +54,17 @@ class WarpSizes:
     # candidate list can exceed (a pair making several contacts while most others are candidates is flagged).
     contacts: int = 0
     # Constraint rows a scene: 4 a contact (pyramidal, condim 3), plus equality and limit rows. Settled grasps use
-    # 17-39 (issue 17's MuJoCo Warp measurement); overflow is flagged.
-    rows: int = 160
+    # 17-39 (issue 17's MuJoCo Warp measurement), closings up to 176 (the tape). 0 takes the object's
+    # VALIDATED_WARP_ROWS (DEFAULT_WARP_ROWS if none).
+    rows: int = 0
 
     def validate(self) -> None:
-        if self.contacts < 0 or self.rows < 1:
-            raise ValueError(f"warp sizes need contacts >= 0 and rows >= 1, got {self}")
+        if self.contacts < 0 or self.rows < 0:
+            raise ValueError(f"warp sizes need contacts >= 0 and rows >= 0 (0: the default), got {self}")
+
+    def for_object(self, name: str) -> "WarpSizes":
+        """These sizes with ``rows`` 0 replaced by object ``name``'s validated row count."""
+        return dataclasses.replace(self, rows=self.rows or VALIDATED_WARP_ROWS.get(name, DEFAULT_WARP_ROWS))
 
 
 def check_impl(impl: str) -> None:
@@ -172,7 +184,7 @@ class WarpBackend:
         self.mj_model = mj_model
         self.batch = batch
         self.inexact_bits = _inexact_bits()
-        self.njmax = sizes.rows
+        self.njmax = sizes.rows or DEFAULT_WARP_ROWS   # a caller without an object name: the default
         self.naconmax = batch * (sizes.contacts or max(mj_model.npair, 1))
         model = mjx.put_model(mj_model, impl="warp")
         # warn_overflow prints from inside kernels on every overflow; the env reads the overflow bits instead.

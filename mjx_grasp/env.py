@@ -157,7 +157,7 @@ class _ObjectScene:
         self.name = obj.name
         self.mj_model = scene_lib.build(obj, cfg.scene)
         self.substeps = cfg.substeps(obj.name)
-        self.backend = backend_lib.make(self.mj_model, batch, cfg.impl, cfg.warp)
+        self.backend = backend_lib.make(self.mj_model, batch, cfg.impl, cfg.warp.for_object(obj.name))
         self.model = self.backend.model
         self.idx = scene_lib.index(self.mj_model)
         self.grasps = grasps

@@ -9,6 +9,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
+import backend_fidelity  # noqa: E402
 import cull_fidelity  # noqa: E402
 import physics_ablation  # noqa: E402
 import scaling  # noqa: E402
@@ -75,6 +76,27 @@ def test_cull_fidelity_tiny(tmp_path):
     (r,) = cull_fidelity.main(["--tiny", "--out", str(tmp_path / "c.json")])
     assert r["n"] == 2 and 0.0 <= r["agree"] <= 1.0 and 0.0 <= r["overflow"] <= 1.0
     assert json.loads((tmp_path / "c.json").read_text())["rows"][0]["object"] == "donut"
+
+
+@pytest.mark.slow
+def test_backend_fidelity_scores_the_env_against_c_mujoco(tmp_path):
+    # The JAX backend only (warp's env compiles in tests/test_warp.py): its per-scene outcomes are the env's own,
+    # the agreement is counted from them, and the noise-floor pass reruns the same compile moved by the jitter.
+    out = backend_fidelity.main(["--tiny", "--impls", "jax", "--jitter", "1e-6", "--out", str(tmp_path / "b.json")])
+    (row,) = out["rows"]
+    ps = row["per_scene"]
+    assert row["n"] == len(ps["ids"]) == 2 and row["object"] == "drill"
+    assert row["agree"] == np.mean(np.array(ps["held"]) == np.array(ps["c_held"]))
+    assert row["flipped"] == [i for i, h, c in zip(ps["ids"], ps["held"], ps["c_held"]) if h != c]
+    assert row["c_held"] == np.mean(backend_fidelity.c_outcomes("drill", np.array(ps["ids"]), 5,
+                                                                 np.array([1.0, 1.0, 1.0, 0.0]))["held"])
+    assert 0.0 <= row["noise_floor_agree"] <= 1.0 and len(ps["held_jittered"]) == 2
+    assert all((w <= 0.025) == h for w, h in zip(ps["worst"], ps["held"]))   # held = the drop test's radius
+    assert json.loads((tmp_path / "b.json").read_text())["rows"][0]["impl"] == "jax"
+    for bad in (["--num", "0"], ["--objects", "cup"]):
+        with pytest.raises(SystemExit) as e:
+            backend_fidelity.main(bad)
+        assert e.value.code == 2
 
 
 def test_solver_fidelity_tiny(tmp_path):

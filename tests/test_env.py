@@ -255,6 +255,7 @@ def test_sub_configs_are_typed_and_the_old_prefixes_say_what_to_pass():
     """make_config / make_env take `scene=SceneConfig(...)`, `reward=RewardConfig(...)`, `warp=WarpSizes(...)`;
     the former `scene_<field>=` string prefixes are refused with the call to make instead (no env is built)."""
     from mjx_grasp import RewardConfig, SceneConfig, WarpSizes
+    from mjx_grasp import backend as backend_lib
 
     cfg = env_lib.make_config("tiny", num_envs=2, scene=SceneConfig(max_pairs=0, timestep=0.002),
                               reward=RewardConfig(drop=5.0), warp=WarpSizes(rows=40))
@@ -262,6 +263,11 @@ def test_sub_configs_are_typed_and_the_old_prefixes_say_what_to_pass():
         2, 0, 0.002, 5.0, 40)
     assert cfg.episode_steps == env_lib.PRESETS["tiny"].episode_steps          # the rest stays the preset's
     assert env_lib.make_config("tiny", scene=None) == env_lib.PRESETS["tiny"]  # None keeps the preset's
+    # warp's constraint rows: 0 (the default) takes the object's validated count, an explicit count is kept
+    tape_rows = backend_lib.VALIDATED_WARP_ROWS["tape"]
+    assert WarpSizes().for_object("tape").rows == tape_rows > backend_lib.DEFAULT_WARP_ROWS
+    assert WarpSizes().for_object("drill").rows == backend_lib.DEFAULT_WARP_ROWS
+    assert WarpSizes(rows=40).for_object("tape").rows == 40
     with pytest.raises(ValueError, match=r"scene_max_pairs=0 is gone: pass scene=SceneConfig\(max_pairs=0\)"):
         env_lib.make_config("tiny", scene_max_pairs=0)
     with pytest.raises(ValueError, match=r"pass reward=RewardConfig\(drop=5.0\)"):

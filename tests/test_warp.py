@@ -111,11 +111,20 @@ def test_too_small_contact_buffer_is_flagged():
     assert np.any(np.asarray(inexact))
 
 
+def test_constraint_rows_are_sized_per_object():
+    """The tape's closings need more rows than the default (docs/physics.md): its env gets them, others not."""
+    for name in ("tape", "drill"):
+        env = env_lib.make_env((name,), preset="tiny", num_envs=2, impl="warp")
+        assert env.scenes[0].backend.njmax == backend.WarpSizes().for_object(name).rows
+    assert env_lib.make_env(("tape",), preset="tiny", num_envs=2, impl="warp",
+                            warp=backend.WarpSizes(rows=40)).scenes[0].backend.njmax == 40
+
+
 def test_bad_impl_is_a_clear_error(monkeypatch):
     with pytest.raises(ValueError, match="unknown physics implementation"):
         env_lib.make_config("tiny", impl="cuda")
     with pytest.raises(ValueError, match="warp sizes"):
-        env_lib.make_config("tiny", impl="warp", warp=backend.WarpSizes(rows=0))
+        env_lib.make_config("tiny", impl="warp", warp=backend.WarpSizes(rows=-1))
     monkeypatch.setattr(backend, "warp_available", lambda: False)
     with pytest.raises(ValueError, match="warp-lang"):
         env_lib.make_config("tiny", impl="warp")
