@@ -86,6 +86,8 @@ def main(argv: list[str] | None = None) -> dict:
     a = p.parse_args(argv)
     if a.num < 1 or a.steps < 1 or a.warp_rows < 0:
         p.error("--num and --steps must be >= 1 and --warp-rows >= 0")
+    if "all" in a.objects and len(a.objects) > 1:
+        p.error("--objects: 'all' or object names, not both")
     if a.tiny:
         a.objects, a.num, a.steps = ["drill"], 2, 5
     if "warp" in a.impls and not backend.warp_available():
@@ -100,8 +102,12 @@ def main(argv: list[str] | None = None) -> dict:
     print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |")
     out = {"device": device_description(), "jax": jax.__version__, "split": a.split, "steps": a.steps,
            "action": a.action, "jitter": a.jitter, "warp_rows": a.warp_rows, "rows": []}
+    splits = {name: pregrasps_lib.load(name).split(a.split) for name in names}
+    short = [f"{n} has {len(s)}" for n, s in splits.items() if len(s) < a.num]
+    if short:
+        p.error(f"--num {a.num}: fewer {a.split} pre-grasps ({', '.join(short)})")
     for name in names:
-        ids = np.asarray(pregrasps_lib.load(name).split(a.split)[:a.num], np.int64)
+        ids = np.asarray(splits[name][:a.num], np.int64)
         t0 = time.perf_counter()
         c = c_outcomes(name, ids, a.steps, action)
         c_s = time.perf_counter() - t0

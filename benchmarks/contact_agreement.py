@@ -49,9 +49,10 @@ def closed_states(name: str, num: int, times: list[float]):
     return m, idx, np.stack(states), np.stack(forces)
 
 
-def backend_forces(m: mujoco.MjModel, idx: scene.SceneIndex, impl: str, states: np.ndarray):
-    """``([S, 9, 3] link forces, [S] inexact)`` of one ``forward`` of backend ``impl`` at each state."""
-    be = backend.make(m, len(states), impl)
+def backend_forces(m: mujoco.MjModel, idx: scene.SceneIndex, impl: str, states: np.ndarray, name: str):
+    """``([S, 9, 3] link forces, [S] inexact)`` of one ``forward`` of backend ``impl`` at each state of object
+    ``name``'s scene (its warp buffers are the env's: ``WarpSizes.for_object``)."""
+    be = backend.make(m, len(states), impl, backend.WarpSizes().for_object(name))
     nq, nv, nu = m.nq, m.nv, m.nu
 
     def place(x):
@@ -91,7 +92,7 @@ def main(argv: list[str] | None = None) -> dict:
         scale = np.linalg.norm(f_c.reshape(len(f_c), -1), axis=1)
         loaded = scale >= 1.0
         for impl in a.impls:
-            f, inexact = backend_forces(m, idx, impl, states)
+            f, inexact = backend_forces(m, idx, impl, states, name)
             err = np.linalg.norm((f - f_c).reshape(len(f), -1), axis=1)[loaded] / scale[loaded]
             row = {"states": int(loaded.sum()), "median": float(np.median(err)) if err.size else float("nan"),
                    "p90": float(np.quantile(err, 0.9)) if err.size else float("nan"),

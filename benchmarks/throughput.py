@@ -105,6 +105,7 @@ def bench_mjx(name: str, batch: int, contacts: bool, steps: int, repeats: int, o
         # scene-control-steps of every timed call in which the broad-phase cull was not exact
         "broadphase_overflow_frac": float(np.mean(overflow)),
         "max_pairs": k,
+        "warp_rows": env.scenes[0].backend.njmax if env.cfg.impl == "warp" else None,
         "substeps": env.scenes[0].substeps, "solver_iterations": env.cfg.scene.solver_iterations,
         "ls_iterations": env.cfg.scene.ls_iterations,
     }
@@ -184,7 +185,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--impls", nargs="+", default=["jax"], choices=backend.IMPLS,
                    help="MJX implementations to time (warp: MuJoCo Warp, needs warp-lang)")
     p.add_argument("--warp-contacts", type=int, default=None, help="WarpSizes.contacts (0: the scene's pairs)")
-    p.add_argument("--warp-rows", type=int, default=None, help="WarpSizes.rows")
+    p.add_argument("--warp-rows", type=int, default=None,
+                   help="WarpSizes.rows (0 or unset: the object's validated count, backend.VALIDATED_WARP_ROWS)")
     p.add_argument("--tiny", action="store_true", help="CPU smoke size")
     p.add_argument("--out", default=None, help="JSON output path")
     a = p.parse_args(argv)

@@ -39,7 +39,7 @@ IMPLS = ("jax", "warp")
 
 
 # Constraint rows a scene (WarpSizes.rows): DEFAULT_WARP_ROWS unless the object's full-torque closings were
-# measured to need more. The tape's wedges make up to 44 contacts (176 rows) while the fingers first close, so
+# measured to need more. The tape's wedges make up to 44 contacts (176 rows) in its first 1.4 s of closing, so
 # 160 rows overflowed in 11 of its 150 test episodes (docs/physics.md, "Outcomes against C MuJoCo").
 DEFAULT_WARP_ROWS = 160
 VALIDATED_WARP_ROWS: dict[str, int] = {"tape": 320}
@@ -54,7 +54,7 @@ class WarpSizes:
     # candidate list can exceed (a pair making several contacts while most others are candidates is flagged).
     contacts: int = 0
     # Constraint rows a scene: 4 a contact (pyramidal, condim 3), plus equality and limit rows. Settled grasps use
-    # 17-39 (issue 17's MuJoCo Warp measurement), closings up to 176 (the tape). 0 takes the object's
+    # 17-39 (issue 17's MuJoCo Warp measurement), closings up to 176 (the tape's). 0 takes the object's
     # VALIDATED_WARP_ROWS (DEFAULT_WARP_ROWS if none).
     rows: int = 0
 

@@ -93,9 +93,9 @@ def test_backend_fidelity_scores_the_env_against_c_mujoco(tmp_path):
     assert 0.0 <= row["noise_floor_agree"] <= 1.0 and len(ps["held_jittered"]) == 2
     assert all((w <= 0.025) == h for w, h in zip(ps["worst"], ps["held"]))   # held = the drop test's radius
     assert json.loads((tmp_path / "b.json").read_text())["rows"][0]["impl"] == "jax"
-    for bad in (["--num", "0"], ["--objects", "cup"]):
+    for bad in (["--num", "0"], ["--objects", "cup"], ["--objects", "all", "drill"], ["--num", "100000"]):
         with pytest.raises(SystemExit) as e:
-            backend_fidelity.main(bad)
+            backend_fidelity.main(bad + ["--impls", "jax"])
         assert e.value.code == 2
 
 

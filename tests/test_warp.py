@@ -36,7 +36,7 @@ def _closed_states(name: str):
 @pytest.mark.parametrize("name", objects.OBJECTS)
 def test_link_forces_match_c_mujoco(name):
     m, idx, states, forces_c = _closed_states(name)
-    f, inexact = contact_agreement.backend_forces(m, idx, "warp", states)
+    f, inexact = contact_agreement.backend_forces(m, idx, "warp", states, name)
     assert not np.any(inexact)
     scale = np.linalg.norm(forces_c.reshape(N_STATES, -1), axis=1)
     assert np.sum(scale > 5.0) >= 2, "the closing should grip in at least two of the states"

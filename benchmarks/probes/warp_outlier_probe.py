@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> dict:
     for name in a.objects:
         m, idx, states, f_c = closed_states(name, a.num, a.times)
         loaded = np.linalg.norm(f_c.reshape(len(f_c), -1), axis=1) >= 1.0
-        f_w, _ = backend_forces(m, idx, "warp", states)
+        f_w, _ = backend_forces(m, idx, "warp", states, name)
         bad = np.flatnonzero(loaded & (rel(f_w, f_c) > a.threshold))
         if bad.size == 0:
             print(f"| {name} | none above {100 * a.threshold:.0f} % | | | | | |")
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> dict:
             continue
         mc = converged(m)
         f_cc, counts = c_forces(mc, idx, states[bad])
-        f_wc, _ = backend_forces(mc, idx, "warp", states[bad])
+        f_wc, _ = backend_forces(mc, idx, "warp", states[bad], name)
         rows = []
         for j, s in enumerate(bad):
             r = {"state": int(s), "c_contacts": counts[j][0], "c_active": counts[j][1],
