@@ -14,9 +14,7 @@ that far (m) along x: the backend's own noise floor, the agreement a change as s
 from __future__ import annotations
 
 import argparse
-import json
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -25,6 +23,7 @@ import numpy as np
 from throughput import device_description  # benchmarks/ is on sys.path (script dir or tests)
 
 from mjx_grasp import OBJECTS, acting, backend, c_episode, env as env_lib, pregrasps as pregrasps_lib
+from mjx_grasp.io import write_json
 from mjx_grasp.scene import SceneConfig
 
 
@@ -38,15 +37,14 @@ def c_outcomes(name: str, ids: np.ndarray, steps: int, action: np.ndarray) -> di
             "worst": np.asarray(res["worst"])}
 
 
-def env_outcomes(name: str, impl: str, ids: np.ndarray, steps: int, action: np.ndarray,
-                 jitters: tuple[float, ...] = (0.0,), warp: backend.WarpSizes | None = None
-                 ) -> list[dict[str, np.ndarray]]:
-    """The env's rollout on backend ``impl``, one scene a pre-grasp, once a ``jitters`` entry (m: every object's
-    start moved that far along x; one compile for all): ``held``, ``unstable``, ``overflow`` (some step was
-    inexact: the cull's or warp's buffers) ``[len(ids)]`` bool, ``worst`` (m) and ``seconds`` (the run alone).
-    ``warp``: the warp backend's buffer sizes (None: the env's default)."""
-    env = env_lib.make_env((name,), contacts=False, pose_noise=False, preset="paper", num_envs=len(ids),
-                           pregrasp_ids=[ids], impl=impl, episode_steps=steps, warp=warp)
+def env_outcomes(name: str, ids: np.ndarray, action: np.ndarray, jitters: tuple[float, ...] = (0.0,),
+                 **env_kwargs) -> list[dict[str, np.ndarray]]:
+    """The env's constant-action episode, one scene a pre-grasp ``ids`` of object ``name``, once a ``jitters``
+    entry (m: every object's start moved that far along x; one compile for all). ``env_kwargs`` go to
+    ``make_env`` (``impl``, ``preset``, ``episode_steps``, ``scene``, ``warp``, ``contacts``). Returns ``held``,
+    ``unstable``, ``overflow`` (some step was inexact: the cull's or warp's buffers) ``[len(ids)]`` bool,
+    ``worst`` (m) and ``seconds`` (the run alone)."""
+    env = env_lib.make_env((name,), pose_noise=False, num_envs=len(ids), pregrasp_ids=[ids], **env_kwargs)
     a = jnp.broadcast_to(jnp.asarray(action, jnp.float32), (len(ids), 4))
     qpos_object = env.scenes[0].idx.object_qpos
 
@@ -114,8 +112,8 @@ def main(argv: list[str] | None = None) -> dict:
         sizes = backend.WarpSizes(rows=a.warp_rows)
         for impl in a.impls:
             t0 = time.perf_counter()
-            r, *moved = env_outcomes(name, impl, ids, a.steps, action, (0.0, a.jitter) if a.jitter else (0.0,),
-                                     sizes)
+            r, *moved = env_outcomes(name, ids, action, (0.0, a.jitter) if a.jitter else (0.0,), contacts=False,
+                                     preset="paper", impl=impl, episode_steps=a.steps, warp=sizes)
             wall = time.perf_counter() - t0
             agree = r["held"] == c["held"]
             row = {"object": name, "impl": impl, "n": len(ids), "c_held": float(c["held"].mean()),
@@ -140,10 +138,7 @@ def main(argv: list[str] | None = None) -> dict:
                   f"{', '.join(map(str, flipped[:8])) or 'none'}{' ...' if len(flipped) > 8 else ''} | "
                   f"{wall:.0f} |", flush=True)
     if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(a.out).with_suffix(".part")
-        tmp.write_text(json.dumps(out, indent=1))
-        tmp.replace(a.out)
+        write_json(a.out, out, indent=1)
     return out
 
 

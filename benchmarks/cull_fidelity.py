@@ -12,42 +12,27 @@ wall-clock of each.
 from __future__ import annotations
 
 import argparse
-import json
-import time
-from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from throughput import device_description  # benchmarks/ is on sys.path (script dir or tests)
+from backend_fidelity import env_outcomes  # benchmarks/ is on sys.path (script dir or tests)
+from throughput import device_description
 
-from mjx_grasp import acting, env as env_lib, pregrasps as pregrasps_lib
+from mjx_grasp import pregrasps as pregrasps_lib
+from mjx_grasp.io import write_json
 from mjx_grasp.scene import SceneConfig
 
 
-def episode(name: str, preset: str, max_pairs: int, ids: np.ndarray, action: tuple, jitter: float = 0.0) -> dict:
-    """One constant-torque episode of every scene ``ids``; outcome arrays ``[len(ids)]`` and seconds.
-
-    ``jitter`` (m) moves every object's start along x: the noise floor, i.e. how many outcomes flip under a
-    change as small as float rounding."""
-    env = env_lib.make_env((name,), contacts=True, preset=preset, num_envs=len(ids), pregrasp_ids=[ids],
-                           scene=SceneConfig(max_pairs=max_pairs))
-    a = jnp.broadcast_to(jnp.asarray(action, jnp.float32), (len(ids), 4))
-
-    def run(key):
-        s = env.reset(key)
-        d = s.pipeline_state[0]
-        s = s.replace(pipeline_state=(d.replace(qpos=d.qpos.at[:, env.scenes[0].idx.object_qpos].add(jitter)),))
-        u = acting.generate_unroll(env, s, lambda s, t: (a, ()), env.episode_length, record=False)
-        # overflow is 0 or 1 a step: its episode sum is > 0 where some step was not exact
-        return u.final.metrics["success"], u.final.metrics["unstable"], u.sums["broadphase_overflow"]
-
-    compiled = jax.jit(run).lower(jax.random.PRNGKey(0)).compile()
-    t0 = time.perf_counter()
-    success, unstable, over = jax.device_get(jax.block_until_ready(compiled(jax.random.PRNGKey(0))))
-    return {"success": success > 0.5, "unstable": unstable > 0.5, "overflow": over > 0.5,
-            "seconds": time.perf_counter() - t0}
+def episode(name: str, preset: str, max_pairs: int, ids: np.ndarray, action: tuple,
+            jitters: tuple[float, ...] = (0.0,)) -> list[dict]:
+    """One constant-torque episode of every scene ``ids`` a ``jitters`` entry (m: every object's start moved along
+    x, the noise floor: how many outcomes flip under a change as small as float rounding), one compile for all;
+    outcome arrays ``[len(ids)]`` and seconds (`backend_fidelity.env_outcomes`)."""
+    runs = env_outcomes(name, ids, action, jitters, contacts=True, preset=preset,
+                        scene=SceneConfig(max_pairs=max_pairs))
+    return [{"success": r["held"], "unstable": r["unstable"], "overflow": r["overflow"], "seconds": r["seconds"]}
+            for r in runs]
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -74,8 +59,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for name in a.objects:
         ids = pregrasps_lib.load(name).split("test")[: a.num]
         for torque in torques:
-            full = episode(name, a.preset, 0, ids, torque)    # 0: every pair
-            cull = episode(name, a.preset, a.max_pairs, ids, torque)
+            full, *moved = episode(name, a.preset, 0, ids, torque,      # 0: every pair
+                                   (0.0, a.jitter) if a.jitter else (0.0,))
+            (cull,) = episode(name, a.preset, a.max_pairs, ids, torque)
             r = {"object": name, "torque": torque, "n": len(ids), "held_full": float(full["success"].mean()),
                  "held_cull": float(cull["success"].mean()),
                  "agree": float((full["success"] == cull["success"]).mean()),
@@ -84,10 +70,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
                  "agree_without_overflow": float((full["success"] == cull["success"])[~cull["overflow"]].mean()),
                  "per_scene": {"held_full": full["success"].tolist(), "held_cull": cull["success"].tolist(),
                                "overflow": cull["overflow"].tolist()}}
-            if a.jitter:
-                moved = episode(name, a.preset, 0, ids, torque, a.jitter)
-                r["noise_floor_agree"] = float((full["success"] == moved["success"]).mean())
-                r["per_scene"]["held_full_jittered"] = moved["success"].tolist()
+            if moved:
+                r["noise_floor_agree"] = float((full["success"] == moved[0]["success"]).mean())
+                r["per_scene"]["held_full_jittered"] = moved[0]["success"].tolist()
                 print(f"  every pair vs every pair with the objects moved {a.jitter:g} m: "
                       f"{100 * r['noise_floor_agree']:.1f} % agree", flush=True)
             rows.append(r)
@@ -96,7 +81,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                   f"{r['s_full']:.1f} | {r['s_cull']:.1f} |",
                   flush=True)
     if a.out:
-        Path(a.out).write_text(json.dumps({"device": device_description(), "rows": rows}, indent=1))
+        write_json(a.out, {"device": device_description(), "rows": rows}, indent=1)
     return rows
 
 
