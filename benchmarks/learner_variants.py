@@ -25,6 +25,8 @@ envs a policy:
     rawfit        baselines' value fit: raw targets, 3 epochs at Adam 3e-4
     vf<N>         N value epochs an iteration (each vf_num_minibatches Adam steps), e.g. vf3
     vlr<x>        the value net's Adam learning rate x, e.g. vlr3e-4
+    g<x>          discount gamma x, e.g. g0.999 (at T = 1000 the drop test's reward reaches step t discounted by
+                  gamma^(1000 - t): 0.99 leaves 4e-5 of it at the first step, 0.999 leaves 0.37)
 Default --variants: the one-axis grid around `learner`: envs 256 / 1024 / 4096, max_kl 0.01 / 0.03 / 0.1,
 plain vs asymmetric critic, hold-mean on / off, and baselines' fit.
 
@@ -83,6 +85,11 @@ def parse_variant(name: str) -> tuple[int, trpo.TRPOConfig]:
                 config = dataclasses.replace(config, **{field: (float if field == "vf_lr" else int)(value)})
             except ValueError as e:
                 raise ValueError(f"variant {name!r}: bad {what} in {tok!r} ({e})") from None
+        elif tok.startswith("g") and tok[1:2].isdigit():
+            try:   # TRPOConfig checks the range (0, 1]
+                config = dataclasses.replace(config, gamma=float(tok[1:]))
+            except ValueError as e:
+                raise ValueError(f"variant {name!r}: bad gamma in {tok!r} ({e})") from None
         elif tok == "rawfit":
             base = trpo.PRESETS["baselines"]
             config = dataclasses.replace(config, normalize_value_targets=False, vf_epochs=base.vf_epochs,

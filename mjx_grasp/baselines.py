@@ -142,7 +142,7 @@ class ConstantTorqueRollout:
         final = acting.generate_unroll(env, state, lambda s, t: (actions, ()), self.env.episode_length,
                                        record=False).final
         m = final.metrics
-        return {"success": m["success"] > 0.5, "unstable": m["unstable"] > 0.5,
+        return {"success": m["success"] > 0.5, "unstable": m["unstable"] > 0.5, "inexact": m["inexact"] > 0.5,
                 "displacement": m["drop_displacement"],
                 **({} if self._held is None else HeldClosing.outputs(final))}
 

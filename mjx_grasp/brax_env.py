@@ -28,7 +28,7 @@ from mjx_grasp import objects as objects_lib
 from mjx_grasp import pregrasps as pregrasps_lib
 
 # Native info entries that belong to the episode (restored by brax's AutoResetWrapper with pipeline_state).
-_EPISODE_KEYS = ("t", "pregrasp", "up", "unstable", "last_action", "link_forces", "grasp", "critic_obs")
+_EPISODE_KEYS = ("t", "pregrasp", "up", "unstable", "inexact", "last_action", "link_forces", "grasp", "critic_obs")
 PRIVILEGED_SIZE = env_lib.STATE_SIZE + env_lib.CONTACT_SIZE + 1
 
 

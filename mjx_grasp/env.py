@@ -5,7 +5,8 @@ B = `num_envs` scenes at once. `obs [B, 17 or 44]` (palm frame, SI units: 4 join
 quaternion, twist, then with `contacts` the 9 x 3 link forces in N), `reward [B]`, `done [B]` (1 on step T),
 `metrics {name: [B]}`, `info` (`t`: one int32 scalar for the batch, `link_forces [B, 9, 3]`, `critic_obs [B, 44]`,
 ...). Actions in [-1, 1] (clipped) are fractions of the motors' torque limits. The drop test runs inside the last
-step; a scene whose physics blows up is rolled back, frozen and flagged in `metrics["unstable"]`.
+step; a scene whose physics blows up is rolled back, frozen and flagged in `metrics["unstable"]`, and an episode
+with a physics step that was not exact (a culled broad phase, a full warp buffer) in `metrics["inexact"]`.
 
 The episode: docs/paper.md, "Simulation and episode" and "Observations and reward". Why one time counter, the
 drop test behind a `lax.cond`, per-object sub-batches and what the last step returns: docs/physics.md, "The
@@ -16,6 +17,8 @@ from __future__ import annotations
 
 from mjx_grasp import mjx_import  # noqa: F401, I001  (first: imports mujoco.mjx without its warp lines)
 import dataclasses
+import hashlib
+import json
 from typing import Sequence
 
 import jax
@@ -155,7 +158,9 @@ class _ObjectScene:
     def __init__(self, obj: objects_lib.ObjectModel, grasps: pregrasps_lib.PregraspSet, cfg: EnvConfig,
                  batch: int):
         self.name = obj.name
-        self.mj_model = scene_lib.build(obj, cfg.scene)
+        xml = scene_lib.scene_xml(obj, cfg.scene)
+        self.xml_sha256 = hashlib.sha256(xml.encode()).hexdigest()     # hand and object geometry, contact pairs
+        self.mj_model = scene_lib.compile_xml(xml)
         self.substeps = cfg.substeps(obj.name)
         self.backend = backend_lib.make(self.mj_model, batch, cfg.impl, cfg.warp.for_object(obj.name))
         self.model = self.backend.model
@@ -221,6 +226,20 @@ class GraspEnv:
     def objects(self) -> tuple[str, ...]:
         return tuple(s.name for s in self.scenes)
 
+    def identity(self) -> dict:
+        """What defines these episodes, json-able: the objects, the physics backend, sha256 of the whole
+        `EnvConfig`, of each scene's MJCF and pre-grasp set, and of the fixed pre-grasp ids. A checkpoint keeps it
+        so that a training never resumes on other episodes (train.trpo)."""
+        def sha(x) -> str:
+            return hashlib.sha256(json.dumps(x, sort_keys=True, default=str).encode()).hexdigest()
+
+        return {"objects": list(self.objects), "impl": self.cfg.impl,
+                "config_sha256": sha(dataclasses.asdict(self.cfg)),
+                "scene_xml_sha256": [s.xml_sha256 for s in self.scenes],
+                "pregrasps_sha256": [s.grasps.content_hash() for s in self.scenes],
+                "fixed_ids_sha256": (None if self.fixed_ids is None
+                                     else sha([np.asarray(i).tolist() for i in self.fixed_ids]))}
+
     def reset(self, rng: jax.Array) -> State:
         """Start every scene at a pre-grasp drawn uniformly from ``cfg.split`` (per object), or at the fixed ones."""
         return self.reset_to(*self.reset_pregrasps(rng))
@@ -256,6 +275,7 @@ class GraspEnv:
             "pregrasp": jnp.concatenate([jnp.asarray(i, jnp.int32) for i in pregrasp_ids]),
             "up": jnp.concatenate(ups),
             "unstable": jnp.zeros(self.num_envs, bool),
+            "inexact": jnp.zeros(self.num_envs, bool),
             "last_action": jnp.zeros((self.num_envs, 4)),
         }
         q = self._quantities(datas)
@@ -294,6 +314,7 @@ class GraspEnv:
         ]
         datas = tuple(r[0] for r in results)
         unstable, worst, q, over = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[r[1:] for r in results])
+        inexact = state.info["inexact"] | over
         drop_success = last & (worst <= cfg.drop_radius) & ~unstable
 
         rng, k_obs = jax.random.split(state.info["rng"])
@@ -312,12 +333,15 @@ class GraspEnv:
             # 1: some physics step of this control step (drop test included) left out a pair that may touch
             # (SceneConfig.max_pairs too small for the scene's state); always 0 without a cull.
             "broadphase_overflow": over.astype(jnp.float32),
+            # 1: some control step since the reset was inexact as above, i.e. the episode's outcome is approximate.
+            "inexact": inexact.astype(jnp.float32),
         }
         info = {
             **state.info,
             "t": t,
             "rng": rng,
             "unstable": unstable,
+            "inexact": inexact,
             "last_action": a,
             "link_forces": q["link_forces"],
             "grasp": q["grasp"],
@@ -359,7 +383,7 @@ class GraspEnv:
     @staticmethod
     def metric_names() -> tuple[str, ...]:
         return tuple(f"reward/{k}" for k in reward_lib.TERMS) + (
-            "success", "drop_displacement", "unstable", "n_contact", "tip_distance", "broadphase_overflow")
+            "success", "drop_displacement", "unstable", "n_contact", "tip_distance", "broadphase_overflow", "inexact")
 
     # -- internals --------------------------------------------------------------------------------------------
     def _split(self, x: jax.Array) -> list[jax.Array]:

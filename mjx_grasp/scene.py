@@ -129,7 +129,12 @@ def build(obj: "objects_lib.ObjectModel | str", cfg: SceneConfig = SceneConfig()
     """Compile hand + object into a MuJoCo model. ``obj`` is an ObjectModel or a built-in object's name."""
     if isinstance(obj, str):
         obj = objects_lib.load(obj)
-    return mujoco.MjModel.from_xml_string(scene_xml(obj, cfg, hand))
+    return compile_xml(scene_xml(obj, cfg, hand))
+
+
+def compile_xml(xml: str) -> mujoco.MjModel:
+    """A scene's MJCF (`scene_xml`) compiled into a MuJoCo model."""
+    return mujoco.MjModel.from_xml_string(xml)
 
 
 @dataclasses.dataclass(frozen=True)

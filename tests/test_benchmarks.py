@@ -250,8 +250,10 @@ def test_learner_variant_names_build_their_configs():
     assert lv.parse_variant("rawfit")[1].vf_lr == lv.trpo.PRESETS["baselines"].vf_lr
     c = lv.parse_variant("learner_vf3_vlr3e-4")[1]
     assert (c.vf_epochs, c.vf_lr, c.normalize_value_targets) == (3, 3e-4, True)
+    assert lv.parse_variant("baselines_g0.999")[1].gamma == 0.999 and base.gamma == 0.99
     for bad, message in (("vf0", "value epoch"), ("klx", "bad max_kl"), ("vlr0", "value learning rate"),
-                         ("vlrfast", "value learning rate"), ("spoon", "unknown token")):
+                         ("vlrfast", "value learning rate"), ("spoon", "unknown token"), ("g1.5", "bad gamma"),
+                         ("g0.9x", "bad gamma")):
         with pytest.raises(ValueError, match=message):
             lv.parse_variant(bad)
 

@@ -28,11 +28,12 @@ def setup():
 
     @jax.jit
     def rollout(rng, ids, action, poison):
-        """Constant ``action [B, 4]``; scenes with ``poison [B]`` start with NaN velocities."""
+        """Constant ``action [B, 4]``; scenes with ``poison [B]`` start with NaN velocities, and marked as if an
+        inexact physics step had come before (info["inexact"], which must stay set to the episode's end)."""
         s = env.reset_to(rng, ids)
         d = s.pipeline_state[0]
         qvel = jnp.where(poison[:, None], jnp.nan, d.qvel)
-        s = s.replace(pipeline_state=(d.replace(qvel=qvel),))
+        s = s.replace(pipeline_state=(d.replace(qvel=qvel),), info={**s.info, "inexact": s.info["inexact"] | poison})
 
         def body(s, _):
             s = env.step(s, action)
@@ -128,11 +129,15 @@ def test_nan_physics_is_flagged_and_isolated(setup):
     poison = jnp.zeros(n, bool).at[2].set(True)
     final, (rewards, metrics, obs) = rollout(jax.random.PRNGKey(0), jnp.arange(n), jnp.tile(CT, (n, 1)), poison)
     clean, (clean_rewards, _, _) = runs["ct"]
+    others = np.arange(n) != 2
     unstable = np.asarray(final.metrics["unstable"])
     assert unstable[2] == 1 and unstable.sum() == 1
+    # The inexact flag is sticky (set before the episode, still set after the drop test); the donut's cull
+    # (32 pairs a group) is exact on these closings, so no step of a clean scene is inexact.
+    assert np.asarray(metrics["inexact"])[:, 2].all() and not np.asarray(metrics["inexact"])[:, others].any()
+    assert not np.asarray(runs["ct"][1][1]["inexact"]).any()
     assert final.metrics["success"][2] == 0 and np.all(np.asarray(rewards)[:, 2] == 0)
     assert np.all(np.isfinite(np.asarray(obs)))
-    others = np.arange(n) != 2
     np.testing.assert_array_equal(np.asarray(rewards)[:, others], np.asarray(clean_rewards)[:, others])
 
 

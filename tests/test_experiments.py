@@ -216,6 +216,26 @@ def test_merge_takes_each_learned_cell_from_the_run_that_trained_it(tmp_path):
         (tmp_path / src / "table2.json").write_text(json.dumps(rec))
     with pytest.raises(ValueError, match="another pre-grasp set"):
         ex.merge(2, sources, tmp_path / "bad", rescore=False)
+    # ... and P>0.5 is not rescored from stored pre-grasps other than the ones the runs tested.
+    (tmp_path / "drillC" / "table2.json").write_text(json.dumps(other))    # its CT agrees again
+    for src in ("drillC", "drill-C"):
+        rec = json.loads((tmp_path / src / "table2.json").read_text())
+        rec["rows"]["drill"]["pregrasps_pose_sha256"] = "a" * 64
+        (tmp_path / src / "table2.json").write_text(json.dumps(rec))
+    assert ex.merge(2, sources, tmp_path / "kept", rescore=False)["rows"]["drill"]["cells"]["CT"].k == \
+        full["rows"]["drill"]["cells"]["CT"].k
+    with pytest.raises(ValueError, match="cannot be rescored"):
+        ex.merge(2, sources, tmp_path / "bad")
+    # Cells of the two physics backends are not one table (a table from before "impl" was recorded ran on jax).
+    rec = json.loads((tmp_path / "drillC" / "table2.json").read_text())
+    assert "impl" not in rec["settings"]
+    rec["settings"]["impl"] = "jax"
+    (tmp_path / "drillC" / "table2.json").write_text(json.dumps(rec))
+    ex.merge(2, sources, tmp_path / "kept", rescore=False)
+    rec["settings"]["impl"] = "warp"
+    (tmp_path / "drillC" / "table2.json").write_text(json.dumps(rec))
+    with pytest.raises(ValueError, match="impl = 'jax', but .* has 'warp'"):
+        ex.merge(2, sources, tmp_path / "bad", rescore=False)
 
 
 def test_merge_takes_ct_from_the_run_that_computed_it(tmp_path):
@@ -252,7 +272,8 @@ def _fake_ct(monkeypatch) -> dict:
         def __call__(self, ids, action):
             calls["run"] += 1
             calls["actions"].append(tuple(np.asarray(action, float).reshape(-1)[:4]))
-            return {"success": np.asarray(ids) % 3 == 0}
+            ids = np.asarray(ids)
+            return {"success": ids % 3 == 0, "unstable": ids % 4 == 1, "inexact": np.zeros(len(ids), bool)}
 
     def fake_ct(name, pset, split, grid, max_pregrasps, rollout):
         calls["grid"] += 1
@@ -373,11 +394,17 @@ def fake_learner(monkeypatch):
         return driver.Trained(_FakeState(target, training.num_runs), history, [0.1] * (target - done), 0.1)
 
     def evaluate(env, state, key=None, deterministic=True):
+        """The env's final metrics: success as `_ok`, an inexact physics step from pre-grasps 5, 10, ..., no
+        blow-up."""
         if state.run is not None:                         # one run on a test env
-            return {"success": _ok(env.ids, state.run, env.noise)[None].astype(float)}
-        m = env.num_envs // state.runs                    # Table I: every run on its own pre-grasp's M envs
-        runs = np.repeat(np.arange(state.runs), m)
-        return {"success": _ok(env.ids, runs, False).reshape(state.runs, m).astype(float)}
+            ids, shape = env.ids, (1, -1)
+            success = _ok(ids, state.run, env.noise)
+        else:                                             # Table I: every run on its own pre-grasp's M envs
+            m = env.num_envs // state.runs
+            ids, shape = env.ids, (state.runs, m)
+            success = _ok(ids, np.repeat(np.arange(state.runs), m), False)
+        out = {"success": success, "inexact": (ids % 5 == 0) & (ids > 0), "unstable": np.zeros(len(ids), bool)}
+        return {k: v.reshape(shape).astype(float) for k, v in out.items()}
 
     def eval_env(self, name, contacts, noise):
         ids = self.test_ids(name)
@@ -429,6 +456,14 @@ def test_every_table_and_column_on_a_faked_learner(tmp_path, fake_learner):
         assert list(tr["train_success"]) == cols and all(len(v) == 6 for v in tr["train_success"].values())
     segments = [(start, end) for name, start, end in fake_learner["segments"] if name == Path(noisy["run_dir"]).name]
     assert segments == [(0, 4), (4, 6)]
+    # Every cell records its episodes' physics failures, and says so in its note (the faked evaluation: inexact
+    # from pre-grasps 5, 10, ...; the faked CT: blow-ups from 1, 5, 9, ...).
+    inexact = int(np.sum((test % 5 == 0) & (test > 0)))
+    assert t2["C"].detail["inexact_per_seed"] == [inexact] * s and t2["C"].detail["unstable_per_seed"] == [0] * s
+    assert t2["C"].note == (f"{s * inexact} of {s * len(test)} episodes had an inexact physics step (approximate "
+                            f"outcome)" if inexact else "")
+    blown = int(np.sum(test % 4 == 1))
+    assert t2["CT"].detail["unstable_per_seed"] == [blown] and f"{blown} of {len(test)} episodes blew up" in t2["CT"].note
     # CT, both columns; verdicts on every claim, paired.
     for t in (1, 2, 3):
         row = res[t]["rows"]["donut"]["cells"]

@@ -202,13 +202,15 @@ def test_new_config_fields_reject_bad_values():
         "vf_num_minibatches": [0, 1.0],
         "vf_lr": [0.0, -1e-3],
         "max_kl": [0.0, -0.01],
+        "gamma": [0.0, 1.01, float("nan"), "0.99"],
+        "lam": [-0.1, 1.5, None],
     }
     for name, values in bad.items():
         for v in values:
             with pytest.raises(ValueError, match=f"TRPOConfig.{name} must be"):
                 trpo.TRPOConfig(**{name: v})
     for name, good in (("line_search_shrink", 0.8), ("value_target_rate", 1.0), ("init_log_std", -1.0),
-                       ("mean_last_action", True), ("normalize_observations", False)):
+                       ("mean_last_action", True), ("normalize_observations", False), ("gamma", 1.0), ("lam", 0.0)):
         assert getattr(trpo.TRPOConfig(**{name: good}), name) == good
     with pytest.raises(ValueError, match="mean_last_action needs episodes"):
         trpo.init_state(PointMassEnv(num_envs=4, episode_length=1), trpo.TRPOConfig(mean_last_action=True))

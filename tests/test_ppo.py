@@ -158,6 +158,7 @@ def test_cli_trains_with_brax_ppo_and_writes_outputs(cli_run):
     assert summary["env_steps"] >= 32
     (res,) = json.loads((out / "eval.json").read_text())
     assert res["split"] == "test" and res["n"] == 4 and 0 <= res["successes"] <= 4
+    assert 0 <= res["unstable"] <= 4 and 0 <= res["inexact"] <= 4
     assert res["ci95_low"] <= res["success_rate"] <= res["ci95_high"]
     assert "95 % CI" in (out / "eval.md").read_text()
     assert (out / "summary.json").exists() and any((out / "tb").iterdir())

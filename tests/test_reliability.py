@@ -98,6 +98,8 @@ def test_outputs_of_a_run(full):
     (res,) = json.loads((out / "eval.json").read_text())
     assert res["object"] == "donut" and res["n"] == 16 and res["split"] == "test"   # --eval-max 16
     assert 0 <= res["ci95_low"] <= res["success_rate"] <= res["ci95_high"] <= 1 and 0 <= res["contacts"] <= 9
+    # every episode's physics failures are counted (the donut's cull, 32 pairs a group: exact on tiny closings)
+    assert 0 <= res["unstable"] <= 16 and res["inexact"] == 0
     (before,) = summary["test_untrained"]   # the untrained policy on the same pre-grasps: "before -> after"
     assert before["n"] == res["n"] and before["object"] == res["object"]
     assert summary["iterations_done"] == 3 and summary["eval_on"] == "test pre-grasps (first 16 per object only)"
@@ -191,11 +193,12 @@ def test_resume_falls_back_past_damaged_checkpoints(full, tmp_path, capsys):
 
 
 def test_a_failed_resume_changes_nothing(full, tmp_path, capsys):
-    """No checkpoint that verifies, or one written with other settings: exit 2 with one line, and metrics.csv,
-    the checkpoints and the TensorBoard folder are as they were (the old code deleted metrics.csv before the
-    restore and left an empty event file per attempt)."""
+    """No checkpoint that verifies, or one written with other settings or for other episodes (the same sizes, the
+    donut's every contact pair instead of its cull: another scene): exit 2 with one line, and metrics.csv, the
+    checkpoints and the TensorBoard folder are as they were (the old code deleted metrics.csv before the restore
+    and left an empty event file per attempt)."""
     ref, _ = full
-    for case in ("all damaged", "other settings"):
+    for case in ("all damaged", "other settings", "other episodes"):
         out = tmp_path / case.replace(" ", "_")
         shutil.copytree(ref, out)
         if case == "all damaged":
@@ -205,7 +208,8 @@ def test_a_failed_resume_changes_nothing(full, tmp_path, capsys):
                 path.write_bytes(bytes(data))
         else:
             args = json.loads((out / "args.json").read_text())
-            (out / "args.json").write_text(json.dumps({**args, "max_kl": 0.5}))
+            change = {"max_kl": 0.5} if case == "other settings" else {"max_pairs": 0}
+            (out / "args.json").write_text(json.dumps({**args, **change}))
         before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
         capsys.readouterr()
         with pytest.raises(SystemExit) as e:
@@ -213,6 +217,8 @@ def test_a_failed_resume_changes_nothing(full, tmp_path, capsys):
         assert e.value.code == 2
         err = [x for x in capsys.readouterr().err.splitlines() if x.startswith("error")]
         assert len(err) == 1 and ("verifies" if case == "all damaged" else "other settings") in err[0], err
+        if case == "other episodes":
+            assert "env.scene_xml_sha256" in err[0] and "config." not in err[0], err
         after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
         assert after == before, case
 

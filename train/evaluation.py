@@ -25,6 +25,8 @@ class SplitResult:
     successes: int
     success_ids: tuple[int, ...]
     contacts: float | None = None  # mean sensing links (of 9) touching the object after the last control step
+    unstable: int | None = None    # episodes whose physics blew up (rolled back, counted as not held)
+    inexact: int | None = None     # episodes with a physics step the cull or a warp buffer left approximate
 
     @property
     def rate(self) -> float:
@@ -38,8 +40,9 @@ class SplitResult:
         lo, hi = self.ci
         out = {"object": self.object, "split": self.split, "n": self.n, "successes": self.successes,
                "success_rate": self.rate, "ci95_low": lo, "ci95_high": hi}
-        if self.contacts is not None:
-            out["contacts"] = self.contacts
+        for name in ("contacts", "unstable", "inexact"):
+            if getattr(self, name) is not None:
+                out[name] = getattr(self, name)
         return out
 
 
@@ -80,22 +83,31 @@ def evaluate_on_env(env: env_lib.GraspEnv, ids: Sequence[np.ndarray], state: trp
     one = trpo.select_run(state, run)
     out = trpo.evaluate(env, one, key=jax.random.PRNGKey(seed), deterministic=True)
     success = np.asarray(out["success"]).reshape(len(objects), -1)
-    contacts = np.asarray(out["n_contact"]).reshape(len(objects), -1) if "n_contact" in out else None
+    per_object = {k: np.asarray(out[k]).reshape(len(objects), -1) for k in ("n_contact", "unstable", "inexact")
+                  if k in out}
     results = []
     for o, name in enumerate(objects):
         n = len(ids[o])
         ok = success[o, :n] > 0.5
-        touch = None if contacts is None else float(np.mean(contacts[o, :n]))
-        results.append(SplitResult(name, split, n, int(ok.sum()), tuple(int(i) for i in ids[o][ok]), touch))
+        touch = float(np.mean(per_object["n_contact"][o, :n])) if "n_contact" in per_object else None
+        count = {k: int(np.sum(per_object[k][o, :n] > 0.5)) if k in per_object else None
+                 for k in ("unstable", "inexact")}
+        results.append(SplitResult(name, split, n, int(ok.sum()), tuple(int(i) for i in ids[o][ok]), touch,
+                                   **count))
     return results
 
 
 def markdown(results: Sequence[SplitResult]) -> str:
     lines = ["| object | split | pre-grasps | success % | 95 % CI |", "| --- | --- | ---: | ---: | --- |"]
+    notes = []
     for r in results:
         lo, hi = r.ci
         lines.append(f"| {r.object} | {r.split} | {r.n} | {100 * r.rate:.1f} | {100 * lo:.1f}-{100 * hi:.1f} |")
-    return "\n".join(lines)
+        if r.unstable:
+            notes.append(f"- {r.object}: {r.unstable} of {r.n} episodes blew up (counted as not held)")
+        if r.inexact:
+            notes.append(f"- {r.object}: {r.inexact} of {r.n} episodes had an inexact physics step (approximate)")
+    return "\n".join(lines + ([""] + notes if notes else []))
 
 
 def check_objects(names: Sequence[str]) -> tuple[str, ...]:

@@ -204,7 +204,8 @@ def run(cfg: RunConfig) -> dict:
           f"brax PPO ({cfg.ppo_preset}), {cfg.ppo.num_envs} envs, {cfg.num_timesteps:,} env steps, "
           f"{cfg.num_evals} callbacks | {device_name} | out {out}", flush=True)
     meta = {"object": cfg.object, "contacts": cfg.contacts, "noise": cfg.noise, "preset": cfg.preset,
-            "ppo": cfg.as_dict()["ppo"], "observation_size": env.observation_size, "learner": "brax-ppo"}
+            "ppo": cfg.as_dict()["ppo"], "observation_size": env.observation_size, "learner": "brax-ppo",
+            "env": env.native.identity()}
     rows: list[dict] = []
     writer = None
 

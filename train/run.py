@@ -179,7 +179,8 @@ def run(config: RunConfig, launch: Launch) -> dict:
                                               f"{100 * last:.0f} % in the last {k}")
     if a.eval:
         fio.write_text(out / "eval.json", json.dumps(results, indent=1))
-        md = evaluation.markdown([evaluation.SplitResult(r["object"], r["split"], r["n"], r["successes"], ())
+        md = evaluation.markdown([evaluation.SplitResult(r["object"], r["split"], r["n"], r["successes"], (),
+                                                         unstable=r.get("unstable"), inexact=r.get("inexact"))
                                   for r in results])
         fio.write_text(out / "eval.md", md + "\n")
         if fixed:

@@ -116,14 +116,33 @@ def _num(x: float) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), 4)
 
 
+def physics_record(unstable: Sequence[np.ndarray], inexact: Sequence[np.ndarray]) -> tuple[dict, str]:
+    """(detail, note) of a cell's episodes whose physics failed, from per-seed boolean arrays over its pre-grasps:
+    blow-ups (rolled back and frozen by the env, so counted as not held) and inexact episodes (a physics step
+    left approximate by a culled broad phase or a full warp buffer: the outcome may differ from exact physics).
+    The note is empty when there were none."""
+    blown = [int(np.sum(u)) for u in unstable]
+    approx = [int(np.sum(x)) for x in inexact]
+    n = sum(len(u) for u in unstable)
+    parts = [f"{sum(blown)} of {n} episodes blew up (counted as not held)"] if sum(blown) else []
+    parts += [f"{sum(approx)} of {n} episodes had an inexact physics step (approximate outcome)"] if sum(approx) else []
+    return {"unstable_per_seed": blown, "inexact_per_seed": approx}, "; ".join(parts)
+
+
 def learned_cell(column: str, per_seed_success: Sequence[np.ndarray], ids: np.ndarray, paper: float | None,
-                 shared_seeds: bool = True, **detail) -> Cell:
-    """A learned column from per-seed boolean success arrays over the same pre-grasps ``ids``."""
+                 shared_seeds: bool = True, unstable: Sequence[np.ndarray] | None = None,
+                 inexact: Sequence[np.ndarray] | None = None, **detail) -> Cell:
+    """A learned column from per-seed boolean success arrays over the same pre-grasps ``ids``; ``unstable`` /
+    ``inexact``: per-seed boolean arrays as `physics_record` reads them (None: not recorded)."""
     outcomes = np.array([np.asarray(s, bool) for s in per_seed_success], bool)
     per_seed = [(int(np.sum(s)), int(len(s))) for s in outcomes]
     held = [[int(i) for i in np.asarray(ids)[s]] for s in outcomes]
+    note = ""
+    if unstable is not None and inexact is not None:
+        physics, note = physics_record(unstable, inexact)
+        detail = {**physics, **detail}
     return Cell(column, k=sum(k for k, _ in per_seed), n=sum(n for _, n in per_seed), per_seed=per_seed,
-                paper=paper, outcomes=outcomes, shared_seeds=shared_seeds,
+                paper=paper, outcomes=outcomes, shared_seeds=shared_seeds, note=note,
                 detail={"held_ids_per_seed": held, **detail})
 
 

@@ -23,7 +23,7 @@ from mjx_grasp import io as fio
 # The paper's one CT action (why this one: mjx_grasp.paper), the same closing as the physics score's.
 from mjx_grasp.paper import PAPER_CT_ACTION
 from train.config import ExperimentConfig
-from train.experiments.cells import Cell
+from train.experiments.cells import Cell, physics_record
 
 MODES = {"paper": "CT", "tuned": "CT (tuned)"}   # mode -> column
 
@@ -73,7 +73,8 @@ class ConstantTorqueCache:
     def _save(self, name: str, mode: str) -> None:
         ct = self.results[(name, mode)]
         fio.write_text(self.write_dir / "ct" / self._name(name, mode),
-                       json.dumps({"key": ct["key"], "info": ct["info"], "outcomes": ct["outcomes"]}, indent=1))
+                       json.dumps({"key": ct["key"], "info": ct["info"], "outcomes": ct["outcomes"],
+                                   "physics": ct.get("physics", {})}, indent=1))
 
     def _cached(self, name: str, mode: str, key: dict) -> dict | None:
         label = f"  {MODES[mode]} {name}"
@@ -87,7 +88,8 @@ class ConstantTorqueCache:
                 print(f"{label}: unreadable cache {path} ({e}): recomputing", flush=True)
                 continue
             if cached.get("key") == key:
-                return {"info": cached["info"], "key": key, "outcomes": cached.get("outcomes", {}), "path": path}
+                return {"info": cached["info"], "key": key, "outcomes": cached.get("outcomes", {}),
+                        "physics": cached.get("physics", {}), "path": path}
             diff = sorted(k for k in key if cached.get("key", {}).get(k) != key[k])
             print(f"{label}: {path} was computed with other {', '.join(diff)}: recomputing", flush=True)
         return None
@@ -159,17 +161,21 @@ class ConstantTorqueCache:
         ct = self.result(name, mode)
         ids = np.asarray(ids)
         ids_key = ",".join(str(int(i)) for i in ids)
-        if ids_key in ct["outcomes"]:
-            ok = np.asarray(ct["outcomes"][ids_key], bool)
-        else:
+        physics = ct.setdefault("physics", {})     # ids -> {"unstable", "inexact"}: absent in older caches
+        if ids_key not in ct["outcomes"] or ids_key not in physics:
             out = self.rollout(name, len(ids))(ids, ct["info"]["action"])
-            ok = np.asarray(out["success"], bool)
-            ct["outcomes"][ids_key] = [bool(x) for x in ok]
+            ct["outcomes"][ids_key] = [bool(x) for x in np.asarray(out["success"], bool)]
+            physics[ids_key] = {k: [bool(x) for x in np.asarray(out[k], bool)] for k in ("unstable", "inexact")}
             self._save(name, mode)
+        ok = np.asarray(ct["outcomes"][ids_key], bool)
+        record, failed = physics_record([np.asarray(physics[ids_key]["unstable"])],
+                                        [np.asarray(physics[ids_key]["inexact"])])
         action = tuple(round(x, 2) for x in ct["info"]["action"])
         note = (f"the paper's CT: constant action {action} for every object" if mode == "paper"
                 else f"constant action {action} chosen on the train split")
-        detail = {"held_ids": [int(i) for i in ids[ok]], "ct": {k: v for k, v in ct["info"].items() if k != "grid"}}
+        note += f"; {failed}" if failed else ""
+        detail = {"held_ids": [int(i) for i in ids[ok]], "ct": {k: v for k, v in ct["info"].items() if k != "grid"},
+                  **record}
         if mode == "tuned":
             detail["ct_grid"] = ct["info"]["grid"]
         return Cell(MODES[mode], k=int(ok.sum()), n=len(ids), per_seed=[(int(ok.sum()), len(ids))], paper=paper,

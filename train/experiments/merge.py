@@ -17,7 +17,9 @@ from train.experiments.report import write_table
 # Settings that must agree for cells of several runs to share one table (objects and columns may differ).
 _MERGE_KEYS = ("preset", "iterations", "num_envs", "pregrasps", "envs_per_pregrasp", "table1_split", "seeds",
                "seed", "trpo_preset", "max_kl", "ct_max_train", "max_test", "train_time_limit", "episode_steps",
-               "drop_duration_s", "plateau_window", "plateau_delta")
+               "drop_duration_s", "plateau_window", "plateau_delta", "impl")
+# A key that tables written before it existed lack, read as its value then (every table before warp ran on jax).
+_MERGE_DEFAULTS = {"impl": "jax"}
 
 
 def _cells(table: int, row: dict) -> dict[str, Cell]:
@@ -48,9 +50,9 @@ def merge(table: int, sources: Sequence[str | os.PathLike], out: str | os.PathLi
     rows: dict[str, dict] = {}
     for path, res in loaded:
         for key in _MERGE_KEYS:
-            if res["settings"].get(key) != ref["settings"].get(key):
-                raise ValueError(f"{path}: {key} = {res['settings'].get(key)!r}, but {ref_path} has "
-                                 f"{ref['settings'].get(key)!r}: not one table")
+            mine, theirs = (r["settings"].get(key, _MERGE_DEFAULTS.get(key)) for r in (res, ref))
+            if mine != theirs:
+                raise ValueError(f"{path}: {key} = {mine!r}, but {ref_path} has {theirs!r}: not one table")
         for name, row in res["rows"].items():
             cells = _cells(table, row)
             if name not in rows:
@@ -81,8 +83,13 @@ def merge(table: int, sources: Sequence[str | os.PathLike], out: str | os.PathLi
     rows = {name: rows[name] for name in OBJECTS if name in rows}
     if rescore:
         for name, row in rows.items():
-            row["cells"]["P>0.5"] = p_cell(pregrasps.load(name), np.asarray(row["pregrasp_ids"]),
-                                           row["cells"]["P>0.5"].paper)
+            pset = pregrasps.load(name)
+            tested = row.get("pregrasps_pose_sha256")
+            if tested and tested != pset.pose_hash():   # the ids now name other poses: their scores are not these
+                raise ValueError(f"{name}: the stored pre-grasps (pose hash {pset.pose_hash()[:12]}) are not the "
+                                 f"ones the runs tested ({tested[:12]}): P>0.5 cannot be rescored from them "
+                                 f"(rescore=False keeps the runs' own)")
+            row["cells"]["P>0.5"] = p_cell(pset, np.asarray(row["pregrasp_ids"]), row["cells"]["P>0.5"].paper)
     settings = dict(ref["settings"])
     settings["objects"] = list(rows)
     settings["columns"] = [c for c in LEARNED[table]

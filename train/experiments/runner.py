@@ -19,6 +19,9 @@ from train.experiments.ct import ConstantTorqueCache
 from train.experiments.paper import LEARNED, TEST_NOISE, TITLES, columns, pair_layout, paper_value, partner
 from train.experiments.report import write_table
 
+# What a table records of every test episode (the env's final metrics): held, blew up, inexact physics step.
+EPISODE_OUTCOMES = ("success", "unstable", "inexact")
+
 
 def _device() -> str:
     import jax
@@ -299,16 +302,19 @@ class Runner:
         t0 = time.perf_counter()
         if "eval" not in tr:   # one evaluation of the whole program: both columns of a pair
             out = trpo.evaluate(tr["env"], tr["state"], key=jax.random.PRNGKey(c.seed), deterministic=True)
-            tr["eval"] = np.asarray(out["success"]) > 0.5            # [K, M]
-        success = tr["eval"]
+            tr["eval"] = {k: np.asarray(out[k]) > 0.5 for k in EPISODE_OUTCOMES}   # [K, M] each
+        ev = tr["eval"]
         if pair:
-            success = success[runs:] if contacts else success[:runs]
+            ev = {k: v[runs:] if contacts else v[:runs] for k, v in ev.items()}
+        success = ev["success"]
         agreement = float(np.mean(success == success[:, :1]))
-        first = success[:, 0].reshape(p, s)                          # [P, S]: each policy tested once
+        # [P, S] each: each policy tested once (its first replica)
+        first = {k: v[:, 0].reshape(p, s) for k, v in ev.items()}
+        per_seed = {k: [v[:, j] for j in range(s)] for k, v in first.items()}
         # shared_seeds=False: seed j of one pre-grasp's policies is not seed j of another's (nested seeds).
-        cell = learned_cell(column, [first[:, j] for j in range(s)], ids, paper_value(1, name, column),
-                            shared_seeds=False, replica_agreement=agreement, seconds_eval=round(time.perf_counter() - t0, 2),
-                            training=tr["record"])
+        cell = learned_cell(column, per_seed["success"], ids, paper_value(1, name, column), shared_seeds=False,
+                            unstable=per_seed["unstable"], inexact=per_seed["inexact"], replica_agreement=agreement,
+                            seconds_eval=round(time.perf_counter() - t0, 2), training=tr["record"])
         return cell
 
     # -- Tables II and III ------------------------------------------------------------------------------------
@@ -350,16 +356,19 @@ class Runner:
             run = s + (c.seeds if pair and contacts else 0)
             per_seed.append(self.evaluate_split(tr["state"], run, name, ids, contacts or pair, test_noise,
                                                 c.seed + s))
-        return learned_cell(column, per_seed, ids, paper_value(table, name, column), test_noise=test_noise,
-                            seconds_eval=round(time.perf_counter() - t0, 2), training=tr["record"])
+        return learned_cell(column, [o["success"] for o in per_seed], ids, paper_value(table, name, column),
+                            unstable=[o["unstable"] for o in per_seed], inexact=[o["inexact"] for o in per_seed],
+                            test_noise=test_noise, seconds_eval=round(time.perf_counter() - t0, 2),
+                            training=tr["record"])
 
     def test_ids(self, name: str) -> np.ndarray:
         ids = self.pset(name).split("test")
         return ids if self.config.max_test is None else ids[: self.config.max_test]
 
     def evaluate_split(self, state, run: int, name: str, ids: np.ndarray, contacts: bool, noise: bool,
-                       seed: int) -> np.ndarray:
-        """Success [len(ids)] of run ``run``'s deterministic policy, once from every pre-grasp ``ids``.
+                       seed: int) -> dict[str, np.ndarray]:
+        """`EPISODE_OUTCOMES` [len(ids)] bool each of run ``run``'s deterministic policy, once from every
+        pre-grasp ``ids``.
 
         The steps of `evaluation.evaluate_on_split` (whose env, `evaluation.split_env`, is used as it is for the
         whole test split): the ids padded by repetition to a multiple of 16 scenes, `trpo.evaluate` of
@@ -374,7 +383,7 @@ class Runner:
         env, env_ids = self._eval_env(name, contacts, noise)
         assert np.array_equal(env_ids, ids)
         out = trpo.evaluate(env, trpo.select_run(state, run), key=jax.random.PRNGKey(seed), deterministic=True)
-        return np.asarray(out["success"])[0, : len(ids)] > 0.5
+        return {k: np.asarray(out[k])[0, : len(ids)] > 0.5 for k in EPISODE_OUTCOMES}
 
     def _eval_env(self, name: str, contacts: bool, noise: bool):
         """The test env of (object, contacts, noise) and its pre-grasp ids, kept per process (`_EVAL_ENVS`): a

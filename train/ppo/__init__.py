@@ -242,7 +242,8 @@ def evaluate(evaluator: Callable, params: Params, name: str, ids: np.ndarray, sp
     out = evaluator(params, jax.random.PRNGKey(seed))
     ok = np.asarray(out["success"]) > 0.5
     return evaluation.SplitResult(name, split, len(ids), int(ok.sum()), tuple(int(i) for i in np.asarray(ids)[ok]),
-                                  float(np.mean(out["n_contact"])))
+                                  float(np.mean(out["n_contact"])),
+                                  **{k: int(np.sum(np.asarray(out[k]) > 0.5)) for k in ("unstable", "inexact")})
 
 
 def eval_ids(env: brax_env.BraxGraspEnv, split: str = "test", max_n: int | None = None) -> np.ndarray:

@@ -65,6 +65,10 @@ class TRPOConfig:
             raise bad("max_kl", "> 0")
         if not (real(self.vf_lr) and self.vf_lr > 0):
             raise bad("vf_lr", "> 0")
+        if not (real(self.gamma) and 0.0 < self.gamma <= 1.0):
+            raise bad("gamma", "in (0, 1]")
+        if not (real(self.lam) and 0.0 <= self.lam <= 1.0):
+            raise bad("lam", "in [0, 1]")
         for name in ("vf_epochs", "vf_num_minibatches", "line_search_steps", "cg_iters", "fvp_subsample"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):

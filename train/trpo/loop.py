@@ -33,6 +33,11 @@ def _meta(env: BatchedEnv, config: TRPOConfig, num_runs: int, seed: int, obs_see
         "action_size": env.action_size,
         "episode_length": env.episode_length,
     }
+    # The episodes themselves (objects, pre-grasps, physics, backend), where the env can say (GraspEnv.identity):
+    # a checkpoint of other episodes with the same sizes would otherwise resume silently.
+    identity = getattr(env.env if isinstance(env, sharding.ShardedEnv) else env, "identity", None)
+    if callable(identity):
+        meta["env"] = identity()
     if config.asymmetric_critic:   # only then (older meta stays as it was): a template needs the critic's size
         meta["critic_observation_size"] = critic_input_size(env, config) - 1
     seen = check_obs_seen(obs_seen, num_runs, env.observation_size)
@@ -57,11 +62,15 @@ def _resume(
     # json round trip: tuples in the config come back as lists.
     now = json.loads(json.dumps(meta, sort_keys=True))
     if now != saved_meta:
-        diff = {k: (saved_meta.get(k), v) for k, v in now.items() if saved_meta.get(k) != v and k != "config"}
-        saved_config, config = saved_meta.get("config") or {}, now["config"]
-        diff |= {f"config.{k}": (saved_config.get(k), v) for k, v in config.items() if saved_config.get(k) != v}
+        nested = ("config", "env")
+        diff = {k: (saved_meta.get(k), v) for k, v in now.items() if saved_meta.get(k) != v and k not in nested}
+        for part in nested:
+            saved_part, part_now = saved_meta.get(part) or {}, now.get(part) or {}
+            diff |= {f"{part}.{k}": (saved_part.get(k), v) for k, v in part_now.items() if saved_part.get(k) != v}
         diff |= {k: (v, None) for k, v in saved_meta.items() if k not in now}
-        raise ckpt.CheckpointError(f"{path}: written by a run with other settings (saved, now): {diff}")
+        hint = (" (a checkpoint written before checkpoints recorded their episodes: its objects, pre-grasps and "
+                "physics cannot be checked)" if "env" in now and "env" not in saved_meta else "")
+        raise ckpt.CheckpointError(f"{path}: written by a run with other settings (saved, now): {diff}{hint}")
     state, step, _, history = ckpt.load(path, template)
     if int(state.iteration) != step:
         raise ckpt.CheckpointError(f"{path}: holds iteration {int(state.iteration)}, named {step}")
