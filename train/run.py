@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import logging
 from pathlib import Path
@@ -115,18 +116,11 @@ def run(config: RunConfig, launch: Launch) -> dict:
     training = driver.Training(trpo_config, a.iterations, num_runs=a.num_runs, seed=a.seed,
                                checkpoint_every=a.checkpoint_every, iterations_per_call=a.iterations_per_call,
                                time_limit_s=a.time_limit)
-    try:
-        trained = driver.train(env, training, out, a.to_json(), replace_args=False, resume=launch.resume,
-                               log=[log_fn], mesh=sharding.make_mesh(launch.devices))
-        state, history, train_s = trained.state, trained.history, trained.wall_s
-    finally:
-        if bar is not None:
-            bar.close()
-        if writer is not None:
-            writer.close()
+    mesh = sharding.make_mesh(launch.devices)
     eval_split = "fixed" if fixed else "test"
     names = list(a.objects)
     untrained = results = None
+    pending = None
     if a.eval:
         def build_eval():
             return evaluation.split_env(objects, eval_split, a.contacts, a.noise, a.preset, pregrasp_sets=sets,
@@ -143,11 +137,29 @@ def run(config: RunConfig, launch: Launch) -> dict:
                     eval_env, eval_ids, s, k, names, eval_split, seed=a.seed)]
             return out_
 
+        if launch.resume:   # a resume that will be refused is refused now, before the evaluation below starts
+            trpo.check_resume(env, trpo_config, a.num_runs, a.seed, checkpoint_dir=out / "checkpoints")
         # The untrained policy on the same pre-grasps, for "before -> after": the same seed gives train()'s initial
-        # policy (deterministic, so a resumed run gets it too), placed on the device as train() returns its state
-        # so that both evaluations share one compile.
-        untrained = evaluate(jax.device_put(trpo.init_state(env, trpo_config, num_runs=a.num_runs, seed=a.seed),
-                                            state.iteration.devices().pop()))
+        # policy (deterministic, so a resumed run gets it too), on the device train() returns its state on, so
+        # that both evaluations share one compile. It runs on a thread beside the training: XLA compiles a
+        # program mostly on one core, so the evaluation's compile overlaps the training's first one (CPU demo:
+        # 27-49 s sooner, docs/training.md).
+        first = mesh.devices.flat[0]
+        pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="eval")
+        pending = pool.submit(
+            evaluate, jax.device_put(trpo.init_state(env, trpo_config, num_runs=a.num_runs, seed=a.seed), first))
+        pool.shutdown(wait=False)   # the submitted evaluation still runs; the thread ends with it
+    try:
+        trained = driver.train(env, training, out, a.to_json(), replace_args=False, resume=launch.resume,
+                               log=[log_fn], mesh=mesh)
+        state, history, train_s = trained.state, trained.history, trained.wall_s
+    finally:
+        if bar is not None:
+            bar.close()
+        if writer is not None:
+            writer.close()
+    if pending is not None:
+        untrained = pending.result()
         results = evaluate(state)
     if history:
         if not metrics_log.rows:   # resumed with nothing left to train: the restored history is the log

@@ -1,11 +1,11 @@
 """How XLA's CPU compiler flags trade compile time against run time for the CPU demo's two programs.
 
-    python -m benchmarks.probes.compile_probe --flags "" --xla_llvm_disable_expensive_passes=true --repeats 2 \
+    python -m benchmarks.probes.compile_probe --flags "" xla_llvm_disable_expensive_passes=true --repeats 2 \
         --out OUT.json
 
 The demo (`python -m train.trpo --objects drill`: the drill, `short` preset, 32 envs, the `demo` TRPO preset)
 compiles two programs from an empty cache: the fused TRPO iteration and the deterministic evaluation (16
-scenes). Each `--flags` value (one XLA_FLAGS string; "" for none) runs in a fresh process with no persistent
+scenes). Each `--flags` value (XLA flags without their leading "--", space-separated; "" for none) runs in a fresh process with no persistent
 compilation cache, in turn, `--repeats` times (interleaved, so that a slow spell of a shared machine hits every
 setting alike). A process reports: import, env build, the iteration's compile (its first call minus the median
 of three more) and run, the evaluation's compile and run. Printed: a table of medians over repeats with the
@@ -63,9 +63,15 @@ def child() -> dict:
     return out
 
 
+def xla_flags(setting: str) -> str:
+    """The XLA_FLAGS string of a `--flags` value: each flag with its leading "--"."""
+    return " ".join("--" + f.lstrip("-") for f in setting.split())
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--flags", nargs="+", default=[""], help='XLA_FLAGS values to compare ("" for none)')
+    p.add_argument("--flags", nargs="+", default=[""],
+                   help='settings to compare: XLA flags without their leading "--", space-separated ("" for none)')
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--out", default=None, help="JSON of every process's figures (must not exist)")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -80,7 +86,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     runs = []
     for r in range(a.repeats):
         for flags in a.flags:
-            env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
+            env = {**os.environ, "XLA_FLAGS": xla_flags(flags), "JAX_PLATFORMS": "cpu"}
             env.pop("JAX_COMPILATION_CACHE_DIR", None)
             proc = subprocess.run([sys.executable, "-m", "benchmarks.probes.compile_probe", "--child"], env=env,
                                   capture_output=True, text=True)

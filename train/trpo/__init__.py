@@ -17,4 +17,4 @@ from train.trpo.algorithm import (
     init_state, select_run, policy_of, rollout, gae, prepare_batch, line_search, policy_update, fit_value,
     iteration, run_iterations, act, evaluate,
 )
-from train.trpo.loop import _meta, _resume, train
+from train.trpo.loop import _meta, _resume, check_resume, train

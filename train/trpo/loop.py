@@ -57,6 +57,26 @@ def _resume(
     if path is None:
         return None
     # Settings first (a run with other options has another state structure; say so, not which leaf differs).
+    _check_meta(path, meta)
+    state, step, _, history = ckpt.load(path, template)
+    if int(state.iteration) != step:
+        raise ckpt.CheckpointError(f"{path}: holds iteration {int(state.iteration)}, named {step}")
+    log.info("resuming from %s (iteration %d)", path, step)
+    return state, history
+
+
+def check_resume(env: BatchedEnv, config: TRPOConfig, num_runs: int = 1, seed: int = 0, *,
+                 checkpoint_dir: str | os.PathLike, obs_seen: Any = None) -> None:
+    """Raise CheckpointError now where `train(..., resume=True)` would refuse the newest checkpoint of
+    `checkpoint_dir` for its settings or episodes (nothing to resume: no error), so that a caller can check before
+    it starts other work."""
+    path = ckpt.latest(checkpoint_dir)
+    if path is not None:
+        _check_meta(path, _meta(env, config, num_runs, seed, obs_seen))
+
+
+def _check_meta(path: os.PathLike, meta: dict[str, Any]) -> None:
+    """CheckpointError unless checkpoint `path` was written by a run with these settings (`_meta`)."""
     _, saved_meta, _, _ = ckpt.read(path)
     saved_meta = upgrade_meta(saved_meta)
     # json round trip: tuples in the config come back as lists.
@@ -71,11 +91,6 @@ def _resume(
         hint = (" (a checkpoint written before checkpoints recorded their episodes: its objects, pre-grasps and "
                 "physics cannot be checked)" if "env" in now and "env" not in saved_meta else "")
         raise ckpt.CheckpointError(f"{path}: written by a run with other settings (saved, now): {diff}{hint}")
-    state, step, _, history = ckpt.load(path, template)
-    if int(state.iteration) != step:
-        raise ckpt.CheckpointError(f"{path}: holds iteration {int(state.iteration)}, named {step}")
-    log.info("resuming from %s (iteration %d)", path, step)
-    return state, history
 
 
 def train(
