@@ -228,7 +228,7 @@ class GraspEnv:
 
     def identity(self) -> dict:
         """What defines these episodes, json-able: the objects, the physics backend, sha256 of the whole
-        `EnvConfig`, of each scene's MJCF and pre-grasp set, and of the fixed pre-grasp ids. A checkpoint keeps it
+        `EnvConfig`, of each scene's MJCF and pre-grasp poses, and of the fixed pre-grasp ids. A checkpoint keeps it
         so that a training never resumes on other episodes (train.trpo)."""
         def sha(x) -> str:
             return hashlib.sha256(json.dumps(x, sort_keys=True, default=str).encode()).hexdigest()
@@ -236,7 +236,9 @@ class GraspEnv:
         return {"objects": list(self.objects), "impl": self.cfg.impl,
                 "config_sha256": sha(dataclasses.asdict(self.cfg)),
                 "scene_xml_sha256": [s.xml_sha256 for s in self.scenes],
-                "pregrasps_sha256": [s.grasps.content_hash() for s in self.scenes],
+                # poses, spreads, split and regions; not the physics scores (a score pass changes no episode; the
+                # fixed ids they chose are hashed below)
+                "pregrasps_sha256": [s.grasps.pose_hash() for s in self.scenes],
                 "fixed_ids_sha256": (None if self.fixed_ids is None
                                      else sha([np.asarray(i).tolist() for i in self.fixed_ids]))}
 

@@ -5,6 +5,7 @@ rollout serve every test here, so the module pays for one XLA compile (docs/pape
 """
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -154,6 +155,23 @@ def _settled_grasp(env):
         mujoco.mj_step(m, d)
     mujoco.mj_forward(m, d)
     return s, m, d
+
+
+def test_identity_names_the_episodes_not_the_scores(setup):
+    """GraspEnv.identity (what a checkpoint must match to resume): a score pass leaves it, a moved pose, another
+    backend setting or other fixed ids change it."""
+    env, obj, grasps, _, _ = setup
+    same = env_lib.GraspEnv([obj], [dataclasses.replace(grasps, score=np.full(len(grasps), 0.5))], env.cfg)
+    assert same.identity() == env.identity()
+    moved = dataclasses.replace(grasps, palm_pos=grasps.palm_pos + 1e-4)
+    moved_identity = env_lib.GraspEnv([obj], [moved], env.cfg).identity()
+    assert moved_identity["pregrasps_sha256"] != env.identity()["pregrasps_sha256"]
+    other = env_lib.GraspEnv([obj], [grasps], dataclasses.replace(env.cfg, drop_force=10.0)).identity()
+    assert other["config_sha256"] != env.identity()["config_sha256"] and other["scene_xml_sha256"] == \
+        env.identity()["scene_xml_sha256"]
+    fixed = env_lib.GraspEnv([obj], [grasps], env.cfg, pregrasp_ids=np.zeros(env.num_envs, int)).identity()
+    assert env.identity()["fixed_ids_sha256"] is None and fixed["fixed_ids_sha256"] is not None
+    json.dumps(env.identity())   # json-able: it goes into the checkpoint's metadata
 
 
 def test_non_finite_actions_read_as_zero_and_the_rest_are_clipped():

@@ -463,7 +463,8 @@ def test_every_table_and_column_on_a_faked_learner(tmp_path, fake_learner):
     assert t2["C"].note == (f"{s * inexact} of {s * len(test)} episodes had an inexact physics step (approximate "
                             f"outcome)" if inexact else "")
     blown = int(np.sum(test % 4 == 1))
-    assert t2["CT"].detail["unstable_per_seed"] == [blown] and f"{blown} of {len(test)} episodes blew up" in t2["CT"].note
+    assert t2["CT"].detail["unstable_per_seed"] == [blown]
+    assert f"{blown} of {len(test)} episodes blew up" in t2["CT"].note
     # CT, both columns; verdicts on every claim, paired.
     for t in (1, 2, 3):
         row = res[t]["rows"]["donut"]["cells"]

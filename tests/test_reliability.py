@@ -223,6 +223,25 @@ def test_a_failed_resume_changes_nothing(full, tmp_path, capsys):
         assert after == before, case
 
 
+def test_a_failed_training_waits_for_the_evaluation_beside_it(full, tmp_path, monkeypatch):
+    """The untrained policy's evaluation runs on a thread beside the training: when the training fails, the run
+    waits for that thread (a compile cannot be interrupted) and then raises, leaving no thread behind."""
+    import threading
+
+    from train import driver
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the training broke")
+
+    monkeypatch.setattr(driver, "train", broken)
+    with pytest.raises(RuntimeError, match="the training broke"):
+        cli.main(TINY + ["--iterations", "3", "--out", str(tmp_path / "broken")])
+    for t in [t for t in threading.enumerate() if t.name.startswith("eval")]:
+        t.join(timeout=10)        # its task is done: the worker only has to see the pool shut down
+        assert not t.is_alive()
+    assert not (tmp_path / "broken" / "summary.json").exists()
+
+
 def _write_obj(path: Path, *meshes) -> Path:
     import trimesh
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import concurrent.futures
 import json
 import logging
+import sys
 from pathlib import Path
 
 import jax
@@ -153,6 +154,13 @@ def run(config: RunConfig, launch: Launch) -> dict:
         trained = driver.train(env, training, out, a.to_json(), replace_args=False, resume=launch.resume,
                                log=[log_fn], mesh=mesh)
         state, history, train_s = trained.state, trained.history, trained.wall_s
+    except BaseException:
+        if pending is not None and not pending.cancel() and not pending.done():
+            # A compile cannot be interrupted, and the process would wait for it at exit anyway: say so, wait.
+            print("the training stopped; waiting for the untrained policy's evaluation (started beside it) to end",
+                  file=sys.stderr, flush=True)
+            concurrent.futures.wait([pending])
+        raise
     finally:
         if bar is not None:
             bar.close()

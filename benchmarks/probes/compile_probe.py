@@ -5,11 +5,12 @@
 
 The demo (`python -m train.trpo --objects drill`: the drill, `short` preset, 32 envs, the `demo` TRPO preset)
 compiles two programs from an empty cache: the fused TRPO iteration and the deterministic evaluation (16
-scenes). Each `--flags` value (XLA flags without their leading "--", space-separated; "" for none) runs in a fresh process with no persistent
-compilation cache, in turn, `--repeats` times (interleaved, so that a slow spell of a shared machine hits every
-setting alike). A process reports: import, env build, the iteration's compile (its first call minus the median
-of three more) and run, the evaluation's compile and run. Printed: a table of medians over repeats with the
-machine; written: every process's figures to `--out` (which must not exist).
+scenes). Each `--flags` value (XLA flags without their leading "--", space-separated; "" for none) runs in a
+fresh process with no persistent compilation cache, in turn, `--repeats` times (interleaved, so that a slow
+spell of a shared machine hits every setting alike). A process reports: import, env build, the iteration's
+compile (its first call minus the median of three more) and run, the evaluation's compile and run. Printed: a
+table of medians over repeats with the machine; written: every process's figures to `--out` (which must not
+exist).
 """
 
 from __future__ import annotations
